@@ -69,7 +69,7 @@ constexpr int kAdaptiveCheckInterval = 8;
 
 // Renders the pixels [x0,x1) x [y0,y1) of one block.
 void render_block(const Scene& scene, const CameraDesc& camera, const RenderSettings& settings, int x0, int x1,
-                  int y0, int y1, Film& film, RenderStats& stats) {
+                  int y0, int y1, Film& film, RenderStats& stats, Horizon& horizon) {
     int px[kPacketSize], py[kPacketSize], count = 0;
     uint32_t seeds[kPacketSize];
     for (int y = y0; y < y1; ++y)
@@ -92,7 +92,7 @@ void render_block(const Scene& scene, const CameraDesc& camera, const RenderSett
         }
         if (active == 0) break;
         GaussianSegment segments[kPacketSize];
-        trace_gaussians(scene, rays, active, settings, segments);
+        trace_gaussians(scene, rays, active, settings, segments, &horizon);
         for (int j = 0; j < active; ++j) {
             PixelSum& sum = sums[lanes[j]];
             Sampler sampler(seeds[lanes[j]], uint32_t(s));
@@ -138,11 +138,11 @@ RenderStats render_tiles(const Scene& scene, const CameraDesc& camera, const Ren
             for (int tile = range.begin(); tile != range.end(); ++tile) {
                 const int x0 = (tile % tiles_x) * kTileSize, y0 = (tile / tiles_x) * kTileSize;
                 const int x1 = std::min(x0 + kTileSize, camera.width), y1 = std::min(y0 + kTileSize, camera.height);
+                Horizon horizon;  // handed from each packet to the next, its neighbour
                 for (int y = y0; y < y1; y += kPacketHeight)
                     for (int x = x0; x < x1; x += kPacketWidth)
                         render_block(scene, camera, settings, x, std::min(x + kPacketWidth, x1), y,
-                                     std::min(y + kPacketHeight, y1), film,
-                                    local);
+                                     std::min(y + kPacketHeight, y1), film, local, horizon);
             }
             rays += local.rays;
             composited += local.composited;

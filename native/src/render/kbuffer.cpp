@@ -9,26 +9,30 @@
 namespace splatray {
 namespace {
 
-// The k nearest hits met so far.
+// The nearest hits of a pass.
 //
-// Embree meets hits in no useful order, so they are not kept sorted while it traverses: they are appended until
-// the buffer is full, then kept as a max-heap whose top is the k-th nearest. Sorting happens once per pass.
+// Embree meets hits in no useful order, so they are not kept sorted while it traverses: they are appended, and
+// once k have arrived the k-th nearest becomes the pass's bound, so that Embree culls everything beyond it. Hits
+// in front of the bound keep coming; when 2k are held, a selection keeps the k nearest and tightens the bound.
+// That costs O(1) per hit, amortised, against a heap's O(log k) of unpredictable branches, and every hit held
+// is in front of the bound, so a pass composites all of them (possibly more than k): none beyond is skipped.
 //
-// Two ways to pull in the ray's far end during the traversal, both exact:
-// - the buffer is full: nothing beyond the k-th peak can enter this pass;
-// - the transmittance through the hits found so far falls under transmittance_min at some hit: hits not found
-//   yet can only lower it further, so compositing stops at or before that hit and nothing beyond matters.
-// The second needs a front-to-back scan; a running product over every hit added (never above the product over
-// the hits kept) says when a scan can find something, and once a cut is found it stands.
-// As a function object, so that the sorts and heaps inline it.
+// The far end also comes in once the transmittance through the hits found so far falls under transmittance_min
+// at some hit: hits not found yet can only lower it further, so compositing stops at or before that hit and
+// nothing beyond matters. That needs a front-to-back scan; a running product over every hit added (never above
+// the product over the hits kept) says when a scan can find something, and once a cut is found it stands.
+// As a function object, so that the sorts and selections inline it.
+// The guess is where the last packet ended, a little farther: its neighbours' ends differ by a little.
+constexpr float kHorizonMargin = 1.02f;
+
 struct Precedes {
     bool operator()(const GaussianHit& a, const GaussianHit& b) const { return precedes(a, b); }
 };
 
 class KBuffer final : public HitCollector {
 public:
-    KBuffer(int k, float transmittance_min) : capacity_(size_t(std::max(k, 1))), transmittance_min_(transmittance_min) {
-        hits_.reserve(capacity_);
+    KBuffer(int k, float transmittance_min) : k_(size_t(std::max(k, 1))), transmittance_min_(transmittance_min) {
+        hits_.reserve(2 * k_);
     }
 
     void begin_pass(float transmittance) {
@@ -36,8 +40,10 @@ public:
         start_transmittance_ = transmittance;
         running_transmittance_ = transmittance;
         cut_ = kNoCut;
+        bounded_ = false;
     }
-    bool full() const { return hits_.size() == capacity_; }
+    // Whether the bound pulled the far end in, so that hits beyond it are left for the next pass.
+    bool bounded() const { return bounded_; }
 
     // The hits of the pass, nearest first (call once the traversal is over).
     const std::vector<GaussianHit>& sorted_hits() {
@@ -46,21 +52,22 @@ public:
     }
 
     float add(const GaussianHit& hit, float tfar) override {
-        if (full()) {
-            if (!precedes(hit, hits_.front())) return tfar;
-            std::pop_heap(hits_.begin(), hits_.end(), Precedes());
-            hits_.back() = hit;
-            std::push_heap(hits_.begin(), hits_.end(), Precedes());
-        } else {
-            hits_.push_back(hit);
-            if (full()) std::make_heap(hits_.begin(), hits_.end(), Precedes());
+        if (bounded_ && !precedes(hit, bound_)) return tfar;
+        hits_.push_back(hit);
+        if (!bounded_ && hits_.size() == k_) {
+            bound_ = *std::max_element(hits_.begin(), hits_.end(), Precedes());
+            bounded_ = true;
+        } else if (hits_.size() == 2 * k_) {
+            std::nth_element(hits_.begin(), hits_.begin() + std::ptrdiff_t(k_ - 1), hits_.end(), Precedes());
+            hits_.resize(k_);
+            bound_ = hits_.back();
         }
         if (cut_ == kNoCut) {
             running_transmittance_ *= 1 - hit.alpha;
             if (running_transmittance_ < transmittance_min_) cut_ = find_cut();
         }
         if (cut_ != kNoCut) tfar = std::min(tfar, cut_);
-        return full() ? std::min(tfar, hits_.front().t) : tfar;
+        return bounded_ ? std::min(tfar, bound_.t) : tfar;
     }
 
 private:
@@ -80,16 +87,17 @@ private:
             }
         }
         running_transmittance_ = transmittance;
-        if (full()) std::make_heap(hits_.begin(), hits_.end(), Precedes());
         return cut;
     }
 
-    size_t capacity_;
+    size_t k_;
     float transmittance_min_;
     float start_transmittance_ = 1;
     float running_transmittance_ = 1;
     float cut_ = kNoCut;
-    std::vector<GaussianHit> hits_;  // unordered until full, then a max-heap
+    bool bounded_ = false;
+    GaussianHit bound_{};  // the k-th nearest hit held, once bounded
+    std::vector<GaussianHit> hits_;  // unordered, all in front of the bound
 };
 
 // The forward render's sink: the compositor itself.
@@ -106,13 +114,15 @@ private:
 }  // namespace
 
 void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
-                      HitSink* const* sinks, SurfaceHit* surfaces, uint32_t* traversals) {
+                      HitSink* const* sinks, SurfaceHit* surfaces, uint32_t* traversals, Horizon* horizon) {
     const GaussianResponse response{settings.alpha_min, settings.alpha_max};
+    constexpr float kInfinity = std::numeric_limits<float>::infinity();
     struct Lane {
         Lane(const Ray& ray, const RenderSettings& settings)
             : buffer(settings.k, settings.transmittance_min), after{ray.tnear, 0, kInvalidId, kInvalidId} {}
         KBuffer buffer;
-        GaussianHit after;  // the last hit composited
+        GaussianHit after;  // every hit up to this one is composited
+        float far = 0;      // the far end of the lane's pass
         bool done = false;
     };
     std::optional<Lane> lanes[kPacketSize];
@@ -121,6 +131,9 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
         surfaces[i] = SurfaceHit{};
         traversals[i] = 0;
     }
+    // The first pass stops at the guess; the packet's own ends make the next packet's guess.
+    float first_far = horizon ? horizon->t : kInfinity;
+    float packet_end = 0;
 
     // Each pass traces the rays that are not done yet together, each from its last composited hit on.
     for (;;) {
@@ -132,13 +145,16 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
             Lane& lane = *lanes[i];
             if (lane.done) continue;
             lane.buffer.begin_pass(sinks[i]->transmittance());
+            lane.far = std::min(rays[i].tfar, std::max(first_far, lane.after.t));
             pass[n] = rays[i];
             pass[n].tnear = lane.after.t;
+            pass[n].tfar = lane.far;
             after[n] = lane.after;
             collectors[n] = &lane.buffer;
             active[n++] = i;
         }
         if (n == 0) break;
+        first_far = kInfinity;
         SurfaceHit found[kPacketSize];
         scene.bvh().intersect(n, pass, after, response, collectors, found);
         for (int j = 0; j < n; ++j) {
@@ -149,21 +165,28 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
                 if (found[j].valid() && hit.t >= found[j].t) break;
                 if (!sinks[i]->composite(hit)) {
                     lane.done = true;  // saturated: nothing behind is visible
+                    packet_end = std::max(packet_end, hit.t);
                     break;
                 }
                 lane.after = hit;
             }
-            // A surface, or a buffer that did not fill, means every hit in front of the ray's end was seen.
-            if (!lane.done && (found[j].valid() || !lane.buffer.full())) {
+            if (lane.done || lane.buffer.bounded()) continue;
+            if (found[j].valid() || lane.far == rays[i].tfar) {
+                // A surface, or a pass that saw every hit in front of the ray's end: nothing is left.
                 surfaces[i] = found[j];
                 lane.done = true;
+                packet_end = found[j].valid() ? std::max(packet_end, found[j].t) : kInfinity;
+            } else {
+                // The pass stopped at the guess, every hit in front of it composited: go on from there.
+                lane.after = GaussianHit{lane.far, 0, kInvalidId, kInvalidId};
             }
         }
     }
+    if (horizon) horizon->t = packet_end * kHorizonMargin;
 }
 
 void trace_kbuffer(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
-                   GaussianSegment* segments) {
+                   GaussianSegment* segments, Horizon* horizon) {
     std::optional<Compositor> compositors[kPacketSize];
     std::optional<CompositorSink> sinks[kPacketSize];
     HitSink* sink_pointers[kPacketSize];
@@ -174,7 +197,7 @@ void trace_kbuffer(const Scene& scene, const Ray* rays, int count, const RenderS
     }
     SurfaceHit surfaces[kPacketSize];
     uint32_t traversals[kPacketSize];
-    traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals);
+    traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals, horizon);
     for (int i = 0; i < count; ++i) {
         segments[i] = compositors[i]->segment;
         segments[i].surface = surfaces[i];
