@@ -13,6 +13,11 @@ Camera conversion: splatray cameras look down -Z with +Y up and +X right; Mitsub
 and +X to the left of the image. The same camera in Mitsuba is therefore the camera-to-world matrix with its
 X and Z axes negated. One stratified, unjittered sample per pixel and a box filter put every ray through its
 pixel centre, as splatray's `Camera.pixel_rays` does.
+
+Background: the integrator sees no emitters (a `constant` environment stays black) and an ellipsoid does not
+report a hit to a ray that starts inside it, so a background colour is a box of six flat, opaque ellipsoids
+(`backdrop_dict`) around the cameras and the Gaussians: a ray reaches a wall after every Gaussian on it and
+adds the colour times the model's transmittance, unless the integrator stopped it first (throughput < 0.01).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from splatray.cloud import SH_C0
 
 VARIANT = "llvm_ad_rgb"
 EXTENT = 3.0  # Gaussians are cut at 3 standard deviations (Mitsuba's default shell)
@@ -28,6 +34,8 @@ MAX_DEPTH = 128  # at most this many Gaussians composited along a ray
 RAY_STEP = 1e-4  # volprim_rf_basic restarts a ray this far past each hit
 NEAR_CLIP_MIN = 1e-4  # Mitsuba needs a positive near clip distance
 FAR_CLIP_MAX = 1e7  # ... and a finite far one
+ALPHA_CAP = 0.9999  # volprim_rf_basic caps every alpha here
+CLOUD_KEY = "gaussians"  # the cloud's name in the scene, and the prefix of its parameters in mi.traverse
 
 # Splatray camera space -> Mitsuba camera space (flip X and Z).
 _FLIP_X_Z = np.diag([-1.0, 1.0, -1.0, 1.0])
@@ -112,13 +120,51 @@ def ellipsoids_dict(mi, cloud, extent: float = EXTENT) -> dict:
     }
 
 
-def scene_dict(mi, cloud, camera, extent: float = EXTENT, max_depth: int = MAX_DEPTH) -> dict:
+def backdrop_dict(mi, points: np.ndarray, color) -> dict:
+    """Six flat ellipsoids of emitted colour `color` forming a box around `points` (the cameras and Gaussians).
+
+    A ray inside the box meets exactly one wall before anything beyond it: the face it leaves through. Each
+    wall is 10x wider than the box, so the Gaussian falls off by at most 1% inside the face, and opacity 2
+    reaches the integrator's alpha cap (0.9999) there; the emission is raised by that cap so the wall adds
+    exactly `color` times the ray's throughput.
+    """
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    centre = 0.5 * (points.min(0) + points.max(0))
+    half = 2.0 * float(np.max(np.linalg.norm(points - centre, axis=1)))
+    centers, scales = [], []
+    for axis in range(3):
+        for side in (-1.0, 1.0):
+            centers.append(centre + side * half * np.eye(3)[axis])
+            scale = np.full(3, 10.0 * half)
+            scale[axis] = 0.01 * half  # thin, but not so thin that float32 intersections degrade
+            scales.append(scale)
+    emitted = np.asarray(color, np.float64).reshape(3) / ALPHA_CAP
+    sh_dc = (emitted - 0.5) / SH_C0
     return {
+        "type": "ellipsoids",
+        "extent": EXTENT,
+        "centers": mi.TensorXf(np.asarray(centers, np.float32)),
+        "scales": mi.TensorXf(np.asarray(scales, np.float32)),
+        "quaternions": mi.TensorXf(np.tile(np.float32([0, 0, 0, 1]), (6, 1))),
+        "opacities": mi.TensorXf(np.full((6, 1), 2.0, np.float32)),
+        "sh_coeffs": mi.TensorXf(np.tile(sh_dc.astype(np.float32), (6, 1))),
+    }
+
+
+def scene_dict(mi, cloud, camera=None, extent: float = EXTENT, max_depth: int = MAX_DEPTH,
+               backdrop: dict | None = None) -> dict:
+    """The cloud with Mitsuba's integrator; with a sensor for `camera` (None: pass sensors to mi.render) and
+    a `backdrop_dict` when the Gaussians are seen over a background colour (none: over black)."""
+    scene = {
         "type": "scene",
         "integrator": {"type": "volprim_rf_basic", "max_depth": int(max_depth), "srgb_primitives": False},
-        "sensor": sensor_dict(mi, camera),
-        "gaussians": ellipsoids_dict(mi, cloud, extent),
+        CLOUD_KEY: ellipsoids_dict(mi, cloud, extent),
     }
+    if camera is not None:
+        scene["sensor"] = sensor_dict(mi, camera)
+    if backdrop is not None:
+        scene["backdrop"] = backdrop
+    return scene
 
 
 class MitsubaRenderer:
