@@ -1,72 +1,171 @@
 """Training benchmark: lego_200 (87 train / 13 test views, 200x200, white background) on this machine's cores.
 
-Trains for a fixed wall time and scores the held-out views along the way (evaluation time is not counted as
-training time). Writes docs/bench_train_lego.{json,md,png}: held-out PSNR / SSIM, Gaussian count, wall time, and
-charts of PSNR against training time and against Gaussian count. The issue's floor: >= 28 dB within 20 minutes
-with at most 100,000 Gaussians.
+Trains splatray for a fixed wall time and scores the held-out views along the way (evaluation time is not
+counted as training time); then, in the same run, trains the peer for the same wall time from the same initial
+Gaussians and scores it at the same times: Mitsuba 3's differentiable `ellipsoids` rendered by
+`volprim_rf_basic`, optimised by Mitsuba's own Adam (bench/peers/mitsuba_train.py). Writes
+bench_train_lego.{json,md,png} (into docs/ unless --out says otherwise): held-out PSNR / SSIM, Gaussian count,
+wall time, and charts of PSNR against training time and against Gaussian count, both trainers on each. The
+issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ahead of the peer.
 
-Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120]
+Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120] [--no-peer] [--out FOLDER]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import os
 import sys
-import time
+from pathlib import Path
 
 import matplotlib.pyplot as plt
+import numpy as np
 
-from common import DATA_ROOT, DOCS, format_table, machine_info, save_figure, write_json
+from common import DATA_ROOT, DOCS, cpu_load, format_table, machine_info, save_figure, write_json
 from splatray.datasets import load_nerf_synthetic
+from splatray.metrics import psnr
+from splatray.train.parameters import GaussianParameters
 from splatray.train.trainer import TrainConfig, Trainer
 
 FLOOR_DB, FLOOR_MINUTES, FLOOR_GAUSSIANS = 28.0, 20.0, 100_000
+COLUMNS = ["train_seconds", "iterations", "gaussians", "psnr", "ssim"]
+PEER_NAME = "Mitsuba 3 (ellipsoids, volprim_rf_basic)"
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--minutes", type=float, default=FLOOR_MINUTES, help="training wall time")
-    parser.add_argument("--eval-every", type=float, default=120.0, help="seconds of training between scores")
-    args = parser.parse_args()
+def scored_training(trainer, test_views: list, seconds: float, eval_every: float, label: str) -> list[dict]:
+    """Trains for `seconds` of training time, scoring the held-out views before the first step and after every
+    `eval_every` seconds (and at the end). Works for splatray's Trainer and the peer's alike."""
+    def score() -> dict:
+        result = trainer.evaluate(test_views)
+        print(f"{label:9s} {result['train_seconds']:7.0f} s  it {result['iterations']:6d}  "
+              f"{result['gaussians']:6d} Gaussians  PSNR {result['psnr']:.2f}  SSIM {result['ssim']:.4f}",
+              file=sys.stderr, flush=True)
+        return result
 
-    dataset = DATA_ROOT / "lego_200"
-    train_views, test_views = (load_nerf_synthetic(dataset, split) for split in ("train", "test"))
-    config = TrainConfig(max_seconds=args.minutes * 60, budget=FLOOR_GAUSSIANS)
-    trainer = Trainer(train_views, config)
-    curve = []
-    next_eval = args.eval_every
+    curve = [score()]
+    next_eval = eval_every
     while not trainer.done():
-        trainer.config.max_seconds = min(next_eval, args.minutes * 60)
+        trainer.config.max_seconds = min(next_eval, seconds)
         trainer.run()
-        score = trainer.evaluate(test_views)
-        curve.append(score)
-        print(f"{score['train_seconds']:7.0f} s  it {score['iterations']:6d}  {score['gaussians']:6d} Gaussians  "
-              f"PSNR {score['psnr']:.2f}  SSIM {score['ssim']:.4f}", file=sys.stderr, flush=True)
-        next_eval += args.eval_every
-        trainer.config.max_seconds = args.minutes * 60
-    final = curve[-1]
-    passed = final["psnr"] >= FLOOR_DB and final["gaussians"] <= FLOOR_GAUSSIANS
-    result = {"benchmark": "train_lego_200", "machine": machine_info(), "minutes": args.minutes,
-              "final": final, "curve": curve, "floor": {"psnr": FLOOR_DB, "minutes": FLOOR_MINUTES,
-                                                         "gaussians": FLOOR_GAUSSIANS, "met": passed},
-              "config": vars(config)}
-    write_json(DOCS / "bench_train_lego.json", result)
-    columns = ["train_seconds", "iterations", "gaussians", "psnr", "ssim"]
-    (DOCS / "bench_train_lego.md").write_text(
-        "# Training on lego_200\n\n" + format_table(curve, columns, markdown=True) +
-        f"\n\nFloor (>= {FLOOR_DB} dB, <= {FLOOR_GAUSSIANS} Gaussians, {FLOOR_MINUTES:g} min): "
-        f"{'met' if passed else 'not met'}.\n")
+        curve.append(score())
+        next_eval += eval_every
+        trainer.config.max_seconds = seconds
+    return curve
+
+
+def peer_agreement(peer_trainer, trainer: Trainer, view) -> dict:
+    """Mitsuba's render of splatray's trained Gaussians against splatray's own render of one held-out view:
+    a check of the conversion (camera, axes, quaternions, SH, background) on a real model."""
+    parameters = trainer.parameters
+    peer = peer_trainer(parameters)
+    theirs, ours = np.clip(peer.render([view.camera])[0], 0, 1), np.clip(trainer.render_image(view), 0, 1)
+    return {"view": view.name, "gaussians": len(parameters), "psnr_mitsuba_vs_splatray": psnr(theirs, ours),
+            "psnr_splatray_vs_target": psnr(ours, view.image), "psnr_mitsuba_vs_target": psnr(theirs, view.image)}
+
+
+def ahead_line(result: dict) -> str:
+    ours, theirs = result["final"], result["peer"]["final"]
+    return (f"splatray is {'ahead of' if result['floor']['ahead_of_peer'] else 'NOT ahead of'} the peer: "
+            f"{ours['psnr']:.2f} dB ({ours['gaussians']:,} Gaussians) against {theirs['psnr']:.2f} dB "
+            f"({theirs['gaussians']:,}) after {result['minutes']:g} min of training each.")
+
+
+def markdown(result: dict) -> str:
+    text = "# Training on lego_200\n\n## splatray\n\n" + format_table(result["curve"], COLUMNS, markdown=True)
+    peer = result.get("peer")
+    if peer is not None:
+        check = peer["agreement"]
+        text += (f"\n\n## Peer: {PEER_NAME}\n\n"
+                 "Mitsuba's own Adam (`mi.ad.Adam`) from the same initial Gaussians, the same learning rates and "
+                 "loss (L1 + 0.2 D-SSIM) over white, one whole random view per iteration; no densification, "
+                 "pruning or opacity reset (Mitsuba has none), so its Gaussian count stays the initial one. "
+                 f"{peer['seconds_per_iteration']:.2f} s per iteration.\n\n"
+                 + format_table(peer["curve"], COLUMNS, markdown=True) +
+                 f"\n\nConversion check: Mitsuba's render of splatray's final {check['gaussians']:,} Gaussians "
+                 f"(view {check['view']}) is {check['psnr_mitsuba_vs_splatray']:.2f} dB from splatray's "
+                 f"({check['psnr_mitsuba_vs_target']:.2f} and {check['psnr_splatray_vs_target']:.2f} dB from the "
+                 f"target).\n\n{ahead_line(result)}")
+    floor = result["floor"]
+    text += (f"\n\nFloor (>= {FLOOR_DB} dB, <= {FLOOR_GAUSSIANS:,} Gaussians, {FLOOR_MINUTES:g} min, ahead of the "
+             f"peer): {'met' if floor['met'] else 'not met'}"
+             f"{'' if peer is not None else ' (the peer was not run)'}.\n")
+    return text
+
+
+def chart(result: dict, path: Path) -> None:
     fig, (by_time, by_count) = plt.subplots(1, 2, figsize=(10, 4))
-    by_time.plot([c["train_seconds"] / 60 for c in curve], [c["psnr"] for c in curve], "o-")
+    curves = [("splatray", result["curve"])]
+    if result.get("peer") is not None:
+        curves.append((PEER_NAME, result["peer"]["curve"]))
+    for label, curve in curves:
+        by_time.plot([c["train_seconds"] / 60 for c in curve], [c["psnr"] for c in curve], "o-", label=label)
+        by_count.plot([c["gaussians"] for c in curve], [c["psnr"] for c in curve], "o-", label=label)
     by_time.set(xlabel="training time (min)", ylabel="held-out PSNR (dB)", title="PSNR against time")
-    by_count.plot([c["gaussians"] for c in curve], [c["psnr"] for c in curve], "o-")
     by_count.set(xlabel="Gaussians", ylabel="held-out PSNR (dB)", title="PSNR against Gaussian count")
     for ax in (by_time, by_count):
         ax.axhline(FLOOR_DB, color="grey", linestyle="--", linewidth=1)
         ax.grid(alpha=0.3)
-    save_figure(fig, DOCS / "bench_train_lego.png")
+        ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=FLOOR_MINUTES, help="training wall time of each trainer")
+    parser.add_argument("--eval-every", type=float, default=120.0, help="seconds of training between scores")
+    parser.add_argument("--no-peer", action="store_true", help="train splatray only")
+    parser.add_argument("--out", type=Path, default=DOCS, help="folder for the JSON, PNG and Markdown (docs/)")
+    args = parser.parse_args()
+    seconds = args.minutes * 60
+
+    dataset = DATA_ROOT / "lego_200"
+    train_views, test_views = (load_nerf_synthetic(dataset, split) for split in ("train", "test"))
+    config = TrainConfig(max_seconds=seconds, budget=FLOOR_GAUSSIANS)
+    trainer = Trainer(train_views, config)
+    # The peer starts from these exact values; copies, because training updates the arrays in place.
+    initial = GaussianParameters(**{name: a.copy() for name, a in trainer.parameters.arrays().items()})
+    load_before = cpu_load()
+    curve = scored_training(trainer, test_views, seconds, args.eval_every, "splatray")
+    final = curve[-1]
+    result = {"benchmark": "train_lego_200", "machine": machine_info(), "minutes": args.minutes,
+              "final": final, "curve": curve, "config": vars(config), "cpu_load_before": load_before}
+
+    ahead = True
+    if not args.no_peer:
+        from peers.mitsuba_ellipsoids import MAX_DEPTH, VARIANT
+        from peers.mitsuba_train import MitsubaTrainer
+
+        threads = len(os.sched_getaffinity(0))  # the cores splatray's trainer uses (threads=0: all)
+        peer_config = dataclasses.replace(config, max_seconds=seconds)
+
+        def peer_trainer(parameters: GaussianParameters) -> MitsubaTrainer:
+            return MitsubaTrainer(train_views, parameters, trainer.extent, peer_config, threads=threads)
+
+        agreement = peer_agreement(peer_trainer, trainer, test_views[0])
+        peer_load_before = cpu_load()
+        peer = peer_trainer(initial)
+        peer_curve = scored_training(peer, test_views, seconds, args.eval_every, "mitsuba")
+        peer_final = peer_curve[-1]
+        ahead = final["psnr"] > peer_final["psnr"]
+        result["peer"] = {
+            "name": PEER_NAME, "variant": VARIANT, "max_depth": MAX_DEPTH, "threads": threads,
+            "final": peer_final, "curve": peer_curve, "gaussians": peer_final["gaussians"],
+            "iterations": peer_final["iterations"],
+            "seconds_per_iteration": peer_final["train_seconds"] / max(peer_final["iterations"], 1),
+            "agreement": agreement, "cpu_load_before": peer_load_before,
+        }
+    passed = final["psnr"] >= FLOOR_DB and final["gaussians"] <= FLOOR_GAUSSIANS and ahead
+    result["floor"] = {"psnr": FLOOR_DB, "minutes": FLOOR_MINUTES, "gaussians": FLOOR_GAUSSIANS,
+                       "ahead_of_peer": None if args.no_peer else ahead, "met": passed}
+
+    write_json(args.out / "bench_train_lego.json", result)
+    (args.out / "bench_train_lego.md").write_text(markdown(result))
+    chart(result, args.out / "bench_train_lego.png")
     print(f"final: {final['psnr']:.2f} dB, SSIM {final['ssim']:.4f}, {final['gaussians']} Gaussians, "
           f"{final['train_seconds']:.0f} s; floor {'met' if passed else 'NOT met'}", file=sys.stderr)
+    if "peer" in result:
+        print(ahead_line(result), file=sys.stderr)
     return 0
 
 
