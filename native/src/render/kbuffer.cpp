@@ -170,12 +170,17 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
                 }
                 lane.after = hit;
             }
-            if (lane.done || lane.buffer.bounded()) continue;
-            if (found[j].valid() || lane.far == rays[i].tfar) {
-                // A surface, or a pass that saw every hit in front of the ray's end: nothing is left.
+            if (lane.done) continue;
+            if (found[j].valid()) {
+                // A surface: the pass's far end was at or beyond it, so every hit in front of it was seen.
                 surfaces[i] = found[j];
                 lane.done = true;
-                packet_end = found[j].valid() ? std::max(packet_end, found[j].t) : kInfinity;
+                packet_end = std::max(packet_end, found[j].t);
+            } else if (lane.buffer.bounded()) {
+                continue;  // hits beyond the bound are left for the next pass
+            } else if (lane.far == rays[i].tfar) {
+                lane.done = true;  // every hit on the ray was seen: it leaves the scene
+                packet_end = kInfinity;
             } else {
                 // The pass stopped at the guess, every hit in front of it composited: go on from there.
                 lane.after = GaussianHit{lane.far, 0, kInvalidId, kInvalidId};

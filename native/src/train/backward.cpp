@@ -193,10 +193,11 @@ void backward_tile(const Scene& scene, const TrainableCloud& cloud, const Camera
     std::optional<BackwardSink> sinks[kPacketSize];
     HitSink* sink_pointers[kPacketSize];
     int count = 0;
+    Horizon horizon;
     const auto trace = [&] {
         SurfaceHit surfaces[kPacketSize];
         uint32_t traversals[kPacketSize];
-        traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals);
+        traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals, &horizon);
         count = 0;
     };
     for (int y = y0; y < y1; ++y)
