@@ -57,13 +57,18 @@ void intersect1(RTCScene scene, TraceContext& context, RTCRayHit& rayhit) {
 #endif
 }
 
-void intersect8(const int* valid, RTCScene scene, TraceContext& context, RTCRayHit8& packet) {
+// Packets hold neighbouring camera rays, so Embree's coherent traversal suits them, except that it drops a ray
+// whose interval is empty, and a pass that resumes at a composited hit can pull a ray's far end in to its own
+// start (a run of equal peaks, ordered by index, then continues at that t): such passes stay incoherent.
+void intersect8(const int* valid, RTCScene scene, TraceContext& context, RTCRayHit8& packet, bool coherent) {
 #if SPLATRAY_EMBREE_MAJOR >= 4
     RTCIntersectArguments arguments;
     rtcInitIntersectArguments(&arguments);
     arguments.context = &context.embree;
+    if (coherent) arguments.flags = RTC_RAY_QUERY_FLAG_COHERENT;
     rtcIntersect8(valid, scene, &packet, &arguments);
 #else
+    if (coherent) context.embree.flags = RTC_INTERSECT_CONTEXT_FLAG_COHERENT;
     rtcIntersect8(valid, scene, &context.embree, &packet);
 #endif
 }
@@ -386,7 +391,8 @@ void Bvh::intersect(int count, const Ray* rays, const GaussianHit* after, const 
         packet.hit.geomID[i] = RTC_INVALID_GEOMETRY_ID;
         packet.hit.instID[0][i] = RTC_INVALID_GEOMETRY_ID;
     }
-    intersect8(valid, impl_->top, context, packet);
+    const bool resumes = std::any_of(after, after + count, [](const GaussianHit& h) { return h.instance != kInvalidId; });
+    intersect8(valid, impl_->top, context, packet, !resumes);
     const RTCHit8& h = packet.hit;
     for (int i = 0; i < count; ++i)
         surfaces[i] = surface_hit(packet.ray.tfar[i], h.geomID[i], h.instID[0][i], h.primID[i], h.u[i], h.v[i],
