@@ -1,0 +1,129 @@
+// Backward pass of the kbuffer render. Each ray's traversal is replayed (the very code the render runs,
+// traverse_kbuffer, so the hits, their order and where the ray stops are the same) and its hits are
+// differentiated front to back from the final colour and transmittance (as 3DGRT does).
+#include <cmath>
+#include <optional>
+
+#include "render/methods.h"
+#include "train/backward.h"
+#include "train/gradients.h"
+
+namespace splatray {
+namespace {
+
+// Adds dL/d(parameters) of one Gaussian for dL/dalpha at its peak on a ray, alpha = min(alpha_max, o exp(−D²/2)):
+// the clamp has a zero gradient. By the envelope theorem the peak t* is held fixed: it minimises D² along the
+// ray, so dD²/dt* is zero there.
+void accumulate_alpha_gradient(const ActivatedGaussian& g, const Vec3d& offset, double d_alpha, float alpha_max,
+                               float* slot) {
+    const Vec3d whitened = g.whiten(offset);
+    const double alpha = g.opacity * std::exp(-0.5 * dot(whitened, whitened));
+    if (!(alpha < alpha_max)) return;
+    slot[GradientSlot::opacity] += float(d_alpha * alpha * (1 - g.opacity));  // sigmoid'
+    DistanceMoments moments;
+    moments.add_point(-0.5 * alpha * d_alpha, offset);  // dL/dD²
+    accumulate_distance_gradient(g, moments, slot);
+}
+
+// The peak t* = −(o'·d') / (d'·d') of a Gaussian on a ray, in double from the trained parameters.
+double peak(const ActivatedGaussian& g, Vec3 origin, Vec3 direction) {
+    const Vec3d o = g.whiten(g.offset(origin, direction, 0)), d = g.whiten(make_vec3d(direction));
+    return -dot(o, d) / dot(d, d);
+}
+
+// Replays one ray's compositing and differentiates each hit from the final colour and transmittance:
+// with C_≤i the colour after hit i, dC/dalpha_i = T_i c_i − (C − C_≤i) / (1 − alpha_i) and
+// dA/dalpha_i = T / (1 − alpha_i).
+class BackwardSink final : public HitSink {
+public:
+    BackwardSink(const Scene& scene, const TrainableCloud& cloud, const Ray& ray, const RenderSettings& settings,
+                 const float* rgba, const float* d_rgba, float* gradients)
+        : scene_(scene), cloud_(cloud), ray_(ray), settings_(settings), compositor_(scene, ray, settings),
+          rgba_(rgba), d_rgba_(d_rgba), gradients_(gradients),
+          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)) {}
+
+    bool composite(const GaussianHit& hit) override {
+        const float transmittance = compositor_.segment.transmittance;
+        const bool more = compositor_.add(hit);
+        differentiate(hit, transmittance);
+        return more;
+    }
+    float transmittance() const override { return compositor_.segment.transmittance; }
+
+private:
+    void differentiate(const GaussianHit& hit, float transmittance) {
+        frame_.enter(scene_, ray_, hit.instance, cloud_.sh_degree);
+        float* slot = gradients_ + size_t(hit.index) * size_t(stride_);
+        const double weight = double(transmittance) * hit.alpha;
+        slot[GradientSlot::weight] += float(weight);
+
+        // The colour exactly as the compositor computed it (before its clamp at 0), and its SH gradient.
+        const float* coefficients = cloud_.sh + size_t(hit.index) * 3 * size_t(sh_count_);
+        Vec3 color(0.5f, 0.5f, 0.5f);
+        for (int k = 0; k < sh_count_; ++k) color += Vec3(coefficients + 3 * k) * frame_.basis[k];
+        const double d_color[3] = {d_rgba_[0] * weight, d_rgba_[1] * weight, d_rgba_[2] * weight};
+        accumulate_color_gradient(frame_.basis, sh_count_, color, d_color, slot);
+
+        const Vec3 accumulated = compositor_.segment.radiance;  // C_≤i
+        const double inv_survival = 1.0 / (1.0 - double(hit.alpha));
+        double d_alpha = d_rgba_[3] * (1.0 - double(rgba_[3])) * inv_survival;
+        for (int c = 0; c < 3; ++c) {
+            if (color[c] > 0) d_alpha += d_rgba_[c] * transmittance * color[c];  // clamped: it adds nothing to C
+            d_alpha -= d_rgba_[c] * (double(rgba_[c]) - double(accumulated[c])) * inv_survival;
+        }
+        const ActivatedGaussian gaussian(cloud_, hit.index);
+        const Vec3d offset = gaussian.offset(frame_.origin, frame_.direction,
+                                             peak(gaussian, frame_.origin, frame_.direction));
+        accumulate_alpha_gradient(gaussian, offset, d_alpha, settings_.alpha_max, slot);
+    }
+
+    const Scene& scene_;
+    const TrainableCloud& cloud_;
+    const Ray& ray_;
+    const RenderSettings& settings_;
+    Compositor compositor_;
+    const float* rgba_;
+    const float* d_rgba_;
+    float* gradients_;
+    int sh_count_, stride_;
+    ObjectFrame frame_;
+};
+
+// Differentiates one tile's rays, kPacketSize at a time (traced together, as the render traces them).
+void backward_tile(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
+                   const RenderSettings& settings, PixelGradients pixels, int x0, int x1, int y0, int y1,
+                   float* gradients) {
+    Ray rays[kPacketSize];
+    std::optional<BackwardSink> sinks[kPacketSize];
+    HitSink* sink_pointers[kPacketSize];
+    int count = 0;
+    Horizon horizon;
+    const auto trace = [&] {
+        SurfaceHit surfaces[kPacketSize];
+        uint32_t traversals[kPacketSize];
+        traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals, &horizon);
+        count = 0;
+    };
+    for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+            const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
+            const float* d_rgba = pixels.d_rgba + 4 * pixel;
+            if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
+            rays[count] = pixel_ray(camera, x, y);
+            sinks[count].emplace(scene, cloud, rays[count], settings, pixels.rgba + 4 * pixel, d_rgba, gradients);
+            sink_pointers[count] = &*sinks[count];
+            if (++count == kPacketSize) trace();
+        }
+    if (count > 0) trace();
+}
+
+}  // namespace
+
+void backward_kbuffer(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
+                      const RenderSettings& settings, PixelGradients pixels, CloudGradients out) {
+    backward_tiles(cloud, camera, settings, [&](int x0, int x1, int y0, int y1, float* gradients) {
+        backward_tile(scene, cloud, camera, settings, pixels, x0, x1, y0, y1, gradients);
+    }, out);
+}
+
+}  // namespace splatray
