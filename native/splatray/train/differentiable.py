@@ -1,4 +1,4 @@
-"""A differentiable kbuffer render: the engine's forward render, and its backward replay (native)."""
+"""A differentiable render (kbuffer or volume): the engine's forward render, and its backward replay (native)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ from ..camera import Camera
 from ..render import RenderSettings, _native_camera
 from ..scene import Scene
 from .parameters import PARAMETER_NAMES, GaussianParameters
+
+DIFFERENTIABLE_METHODS = ("kbuffer", "volume")
 
 
 @dataclass
@@ -42,10 +44,10 @@ class DifferentiableRender:
     def __init__(self, parameters: GaussianParameters, settings: RenderSettings | None = None):
         self.parameters = parameters
         self.settings = settings or RenderSettings()
-        if (self.settings.method != "kbuffer" or self.settings.spp != 1 or self.settings.sh_view != "ray"
-                or not self.settings.transparent_background):
-            raise ValueError("training renders with kbuffer, one ray per pixel centre, sh_view 'ray' and a "
-                             "transparent background")
+        if (self.settings.method not in DIFFERENTIABLE_METHODS or self.settings.spp != 1
+                or self.settings.sh_view != "ray" or not self.settings.transparent_background):
+            raise ValueError(f"training renders with one of {DIFFERENTIABLE_METHODS}, one ray per pixel centre, "
+                             "sh_view 'ray' and a transparent background")
         self.scene = Scene()
         # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept.
         self.scene.add_cloud(parameters.to_cloud())
@@ -67,7 +69,7 @@ class DifferentiableRender:
         """Gradients for dLoss/dRGBA `d_rgba` (H,W,4) of the image `rgba` that forward(camera) returned."""
         p = self.parameters
         grads = Gradients.zeros_like(p)
-        _core.backward_kbuffer(self.scene._native, _native_camera(camera), self._native_settings, p.means,
+        _core.backward(self.scene._native, _native_camera(camera), self._native_settings, p.means,
                                p.log_scales, p.rotations, p.opacity_logits, p.sh, rgba,
                                np.ascontiguousarray(d_rgba, dtype=np.float32), grads.means, grads.log_scales,
                                grads.rotations, grads.opacity_logits, grads.sh, grads.weights)

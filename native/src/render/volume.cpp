@@ -7,31 +7,19 @@
 // Empty space is skipped: a slab that gathers nothing is followed by a closest-entry traversal that jumps to the
 // next Gaussian (or ends the ray), and inside a slab the march starts at its first Gaussian and ends after its
 // last. The step grows with distance and as the transmittance falls (RayGaussX's adaptive step).
+// The backward pass (train/backward_volume.cpp) replays this very march through march_volume (render/volume.h).
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
 
 #include "render/methods.h"
+#include "render/volume.h"
 
 namespace splatray {
 namespace {
 
 constexpr double kSqrtPi = 1.7724538509055160273;
-
-// One Gaussian's share of the field along a ray: density per unit t of exp(log_density - dd (t - peak)^2 / 2)
-// for t in [enter, exit] (its bounding ellipsoid), zero elsewhere. Its integral over [a, b] (clamped to
-// [enter, exit]) is half_mass (erf(rate (b - peak)) - erf(rate (a - peak))).
-struct FieldGaussian {
-    double peak;
-    double rate;       // sqrt(dd / 2)
-    double half_mass;  // exp(log_density) sqrt(pi / (2 dd))
-    double enter, exit;
-    double cdf;        // erf(rate (t - peak)) at the march's t, clamped to [enter, exit]
-    Vec3 color;
-
-    double erf_at(double t) const { return std::erf(rate * (std::min(std::max(t, enter), exit) - peak)); }
-};
 
 // Where the ray meets an instance's cloud, in its object space (t is the same parameter in both spaces).
 struct ObjectRay {
@@ -68,10 +56,10 @@ public:
         if (!(slack > 0) || !(profile.dd > 0)) return tfar;
         const double half = std::sqrt(slack / profile.dd);
         const double log_density = p.log_density + log_density_scale_ + object_.log_length - 0.5 * profile.d2;
-        const double rate = std::sqrt(0.5 * profile.dd);
-        field_.push_back(FieldGaussian{profile.peak, rate, std::exp(log_density) * (0.5 * kSqrtPi) / rate,
-                                       profile.peak - half, profile.peak + half, 0,
-                                       shading_.color(hit.instance, hit.index)});
+        const double rate = std::sqrt(0.5 * profile.dd), density = std::exp(log_density);
+        field_.push_back(FieldGaussian{profile.peak, rate, density, density * (0.5 * kSqrtPi) / rate,
+                                       profile.peak - half, profile.peak + half, 0, 0,
+                                       shading_.color(hit.instance, hit.index), hit.instance, hit.index});
         return tfar;
     }
 
@@ -120,7 +108,8 @@ public:
         : scene_(scene), settings_(settings), field_(field),
           response_(settings.alpha_min, settings.alpha_max) {}
 
-    GaussianSegment march(const Ray& ray, bool emission) {
+    // `observer` (the backward replay) is told every step; it needs emission.
+    GaussianSegment march(const Ray& ray, bool emission, MarchObserver* observer = nullptr) {
         GaussianSegment segment;
         float t_begin = ray.tnear, t_end = ray.tfar;
         if (!clip_to_box(ray, scene_.bvh().bounds(), t_begin, t_end)) return segment;
@@ -163,35 +152,44 @@ public:
                 march_end = std::min(march_end, last);
             }
             for (FieldGaussian& g : field_) g.cdf = g.erf_at(t);
-            while (t < march_end) {
+            if (observer) observer->begin_slab(field_);
+            bool saturated = false;
+            while (t < march_end && !saturated) {
                 double t_next = std::min(march_end, t + step(t, transmittance, length_));
                 if (!(t_next > t)) t_next = std::nextafter(t, std::numeric_limits<double>::infinity());
                 // The step's optical depth x = sum of the Gaussians' exact integrals over it, and their
                 // integral-weighted colour.
-                double x = 0;
-                Vec3 colored;
+                MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3()};
                 for (FieldGaussian& g : field_) {
+                    g.depth = 0;
                     if (t_next <= g.enter || t >= g.exit) continue;  // its cdf stays exact: clamped there
-                    const double cdf = g.erf_at(t_next), depth = g.half_mass * (cdf - g.cdf);
+                    const double cdf = g.erf_at(t_next);
+                    g.depth = g.half_mass * (cdf - g.cdf);
                     g.cdf = cdf;
-                    x += depth;
-                    if (emission) colored += g.color * float(depth);
+                    s.optical_depth += g.depth;
+                    if (emission) s.colored += g.color * float(g.depth);
                 }
                 ++samples;
-                const double mid = 0.5 * (t + t_next);
+                const double mid = 0.5 * (t + t_next), x = s.optical_depth;
                 t = t_next;
                 if (!(x > 0)) continue;
                 const double absorbed = -std::expm1(-x);
                 if (emission) {
                     // T (1 - e^-x) / x per unit of optical depth, which tends to T as the step empties.
-                    segment.radiance += colored * float(transmittance * (x > 1e-12 ? absorbed / x : 1.0 - 0.5 * x));
+                    s.radiance_weight = transmittance * (x > 1e-12 ? absorbed / x : 1.0 - 0.5 * x);
+                    segment.radiance += s.colored * float(s.radiance_weight);
                     segment.depth_sum += float(transmittance * absorbed * mid);
                 }
                 transmittance *= 1 - absorbed;
-                if (transmittance < settings_.transmittance_min) {
-                    finish(segment, transmittance, samples);
-                    return segment;  // saturated: nothing behind is visible
+                if (observer) {
+                    s.radiance = segment.radiance;
+                    observer->step(field_, s);
                 }
+                saturated = transmittance < settings_.transmittance_min;  // nothing behind is visible
+            }
+            if (saturated) {
+                finish(segment, transmittance, samples);
+                return segment;
             }
             if (surface.valid()) {
                 segment.surface = surface;
@@ -239,6 +237,12 @@ private:
 };
 
 }  // namespace
+
+GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
+                             MarchObserver* observer) {
+    std::vector<FieldGaussian> field;
+    return Marcher(scene, settings, field).march(ray, true, observer);
+}
 
 void trace_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
                   GaussianSegment* segments) {

@@ -1,8 +1,10 @@
-// Backward pass of the kbuffer render: loss gradients on pixels in, gradients on the Gaussians' parameters out.
+// Backward passes of the kbuffer and volume renders: loss gradients on pixels in, gradients on the Gaussians'
+// parameters out.
 //
-// Nothing is kept from the forward render but its image: each ray's traversal is replayed, and its hits are
-// differentiated front to back from the final colour and transmittance (as 3DGRT does). The model is exactly
-// the one of docs/rendering_model.md; docs/training.md derives the gradients.
+// Nothing is kept from the forward render but its image: each ray's traversal (kbuffer) or march (volume) is
+// replayed, and its hits or steps are differentiated front to back from the final colour and transmittance (as
+// 3DGRT does). The models are exactly the ones of docs/rendering_model.md; docs/training.md derives the
+// gradients. train/gradients.h holds what the two passes share.
 #pragma once
 
 #include <cstddef>
@@ -26,7 +28,8 @@ struct TrainableCloud {
 };
 
 // Caller-owned outputs, shaped as the parameters, overwritten. `weights` (n) is each Gaussian's summed
-// compositing weight T·alpha over the image's rays: zero for a Gaussian this view never composited.
+// compositing weight over the image's rays (T·alpha per hit; per volume step T (1 − e^−x) τ / x, its share of
+// what the step absorbs): zero for a Gaussian this view never composited.
 struct CloudGradients {
     float* means;
     float* log_scales;
@@ -46,5 +49,8 @@ struct PixelGradients {
 // scene, which must have been built from `cloud` and prepared for `settings`. Needs sh_view == ray.
 void backward_kbuffer(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
                       const RenderSettings& settings, PixelGradients pixels, CloudGradients out);
+// The same for the volume method (the opacity logits act through the density, docs/training.md).
+void backward_volume(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
+                     const RenderSettings& settings, PixelGradients pixels, CloudGradients out);
 
 }  // namespace splatray

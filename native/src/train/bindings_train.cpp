@@ -36,16 +36,18 @@ void check_scene(const Scene& scene, size_t count, const RenderSettings& setting
     }
     if (settings.sh_view != ShView::ray) throw std::invalid_argument("backward: only sh_view 'ray' is differentiable");
     if (settings.spp != 1) throw std::invalid_argument("backward: spp must be 1");
+    if (settings.method != Method::kbuffer && settings.method != Method::volume)
+        throw std::invalid_argument("backward: only the kbuffer and volume methods are differentiable");
     if (settings.k < 1) throw std::invalid_argument("backward: k must be at least 1");
 }
 
-void backward_kbuffer_py(const Scene& scene, const CameraDesc& camera, const RenderSettings& settings,
-                         CArray<const float, -1, 3> means, CArray<const float, -1, 3> log_scales,
-                         CArray<const float, -1, 4> rotations, CArray<const float, -1> opacity_logits,
-                         CArray<const float, -1, -1, 3> sh, CArray<const float, -1, -1, 4> rgba,
-                         CArray<const float, -1, -1, 4> d_rgba, CArray<float, -1, 3> d_means,
-                         CArray<float, -1, 3> d_log_scales, CArray<float, -1, 4> d_rotations,
-                         CArray<float, -1> d_opacity_logits, CArray<float, -1, -1, 3> d_sh, CArray<float, -1> weights) {
+void backward_py(const Scene& scene, const CameraDesc& camera, const RenderSettings& settings,
+                 CArray<const float, -1, 3> means, CArray<const float, -1, 3> log_scales,
+                 CArray<const float, -1, 4> rotations, CArray<const float, -1> opacity_logits,
+                 CArray<const float, -1, -1, 3> sh, CArray<const float, -1, -1, 4> rgba,
+                 CArray<const float, -1, -1, 4> d_rgba, CArray<float, -1, 3> d_means, CArray<float, -1, 3> d_log_scales,
+                 CArray<float, -1, 4> d_rotations, CArray<float, -1> d_opacity_logits, CArray<float, -1, -1, 3> d_sh,
+                 CArray<float, -1> weights) {
     const size_t n = means.shape(0);
     for (auto [rows, field] : {std::pair{log_scales.shape(0), "log_scales"}, {rotations.shape(0), "rotations"},
                                {opacity_logits.shape(0), "opacity_logits"}, {sh.shape(0), "sh"},
@@ -69,16 +71,21 @@ void backward_kbuffer_py(const Scene& scene, const CameraDesc& camera, const Ren
     const CloudGradients out{d_means.data(), d_log_scales.data(), d_rotations.data(), d_opacity_logits.data(),
                              d_sh.data(), weights.data()};
     nb::gil_scoped_release release;
-    backward_kbuffer(scene, cloud, camera, settings, PixelGradients{rgba.data(), d_rgba.data()}, out);
+    const PixelGradients pixels{rgba.data(), d_rgba.data()};
+    if (settings.method == Method::volume)
+        backward_volume(scene, cloud, camera, settings, pixels, out);
+    else
+        backward_kbuffer(scene, cloud, camera, settings, pixels, out);
 }
 
 }  // namespace
 }  // namespace splatray
 
 void bind_train(nb::module_& m) {
-    m.def("backward_kbuffer", &splatray::backward_kbuffer_py, "scene"_a, "camera"_a, "settings"_a, "means"_a,
+    m.def("backward", &splatray::backward_py, "scene"_a, "camera"_a, "settings"_a, "means"_a,
           "log_scales"_a, "rotations"_a, "opacity_logits"_a, "sh"_a, "rgba"_a, "d_rgba"_a, "d_means"_a,
           "d_log_scales"_a, "d_rotations"_a, "d_opacity_logits"_a, "d_sh"_a, "weights"_a,
-          "Gradients of a one-sample kbuffer render of cloud prototype 0 for dLoss/dRGBA, written into the d_* "
-          "arrays; weights: each Gaussian's summed compositing weight.");
+          "Gradients of a one-sample kbuffer or volume render (settings.method) of cloud prototype 0 for "
+          "dLoss/dRGBA, written into the d_* arrays; weights: each Gaussian's summed compositing weight.");
+    m.attr("DENSITY_OPACITY_MAX") = splatray::kDensityOpacityMax;
 }

@@ -1,0 +1,58 @@
+// The volume method's march (render/volume.cpp), shared by the render and its backward replay
+// (train/backward_volume.cpp): both walk the same slabs and steps over the same gathered Gaussians.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "render/compositor.h"
+
+namespace splatray {
+
+// One Gaussian's share of the field along a ray: density per unit t of density · exp(-rate² (t - peak)²) for t in
+// [enter, exit] (its bounding ellipsoid), zero elsewhere. Its integral over [a, b] (clamped to [enter, exit]) is
+// half_mass (erf(rate (b - peak)) - erf(rate (a - peak))).
+struct FieldGaussian {
+    double peak;
+    double rate;       // sqrt(dd / 2), dd the squared length of the whitened direction
+    double density;    // at the peak, per unit t: sigma_l exp(-d2 / 2) times the object-space length of a unit t
+    double half_mass;  // density sqrt(pi) / (2 rate)
+    double enter, exit;
+    double cdf;    // erf(rate (t - peak)) at the march's t, clamped to [enter, exit]
+    double depth;  // its optical depth over the last step (0 where the step misses its bound)
+    Vec3 color;
+    uint32_t instance, index;
+
+    double clamp(double t) const { return std::min(std::max(t, enter), exit); }
+    double erf_at(double t) const { return std::erf(rate * (clamp(t) - peak)); }
+};
+
+// One step of the march, composited as C += radiance_weight · colored, T *= exp(-optical_depth): the
+// emission-absorption solution for properties constant over the step.
+struct MarchStep {
+    double t0, t1;           // its ends (ray parameter)
+    double optical_depth;    // x = the sum of the Gaussians' depths
+    double transmittance;    // T in front of it
+    double radiance_weight;  // T (1 - e^-x) / x: radiance per unit of optical depth
+    Vec3 colored;            // sum of depth · colour over the Gaussians
+    Vec3 radiance;           // the ray's radiance after it (C up to and including this step)
+};
+
+// Watches a march slab by slab and step by step (the backward replay).
+class MarchObserver {
+public:
+    virtual ~MarchObserver() = default;
+    // The slab's Gaussians, gathered, before its first step (a Gaussian met by several slabs is in each).
+    virtual void begin_slab(const std::vector<FieldGaussian>& field) = 0;
+    // After each step, with each Gaussian's depth over it in the field.
+    virtual void step(const std::vector<FieldGaussian>& field, const MarchStep& step) = 0;
+};
+
+// Marches one camera ray through the density field up to its first surface, telling `observer` (if any) each
+// step with emission. The render calls it through trace_volume.
+GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
+                             MarchObserver* observer = nullptr);
+
+}  // namespace splatray
