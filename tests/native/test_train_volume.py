@@ -1,0 +1,126 @@
+"""The volume backward pass against finite differences.
+
+As in test_train_gradients.py, the loss is a fixed random linear function of the premultiplied RGBA, and the
+scenes are small and smooth (alpha_min tiny, so that the field's cut-off at the bounds is negligible;
+transmittance_min 0, so that no ray stops early). Two references:
+- the independent float64 model of volume_reference.py, integrated on a grid that does not move with the
+  Gaussians (render_volume_on_grid), differentiated along random directions of each parameter kind; the engine
+  marches with a fine fixed step there, so both are close to the continuous model;
+- the engine's own float32 render at its default march (adaptive step, empty-space skipping), entry by entry:
+  the step positions the backward pass holds constant (they follow the transmittance and the bounds) move under
+  the differences, so this also measures what holding them costs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from splatray.render import RenderSettings
+from splatray.train.differentiable import DifferentiableRender
+from splatray.train.parameters import PARAMETER_NAMES
+
+from test_train_gradients import (Float64Cloud, analytic_gradients, camera, engine_loss, finite_difference,
+                                  random_parameters, relative_error)
+from volume_reference import render_volume_on_grid
+
+SMOOTH = dict(method="volume", alpha_min=1e-9, transmittance_min=0.0)
+FINE = dict(SMOOTH, volume_adaptive_step=False, volume_step_min=0.005)  # the reference's cells: 0.005 as well
+GRID = (0.0, 5.5)  # holds every bound on every ray of camera(): the Gaussians lie within 2.3 of the origin
+RELATIVE_ERROR = 1e-4  # against the float64 reference, relative to the gradient's norm (measured: about 1e-6)
+FLOAT32_RELATIVE_ERROR = 1e-2  # against the engine's float32 render (measured: 2e-4 to 1.5e-3)
+STEP = 1e-4
+FLOAT32_STEP = 3e-3
+DIRECTIONS = 3
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(7)
+    parameters = random_parameters(rng, 6, sh_degree=3)
+    cam = camera()
+    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    return parameters, cam, weights
+
+
+def grid_loss(arrays, cam, weights) -> float:
+    image = render_volume_on_grid(Float64Cloud(arrays), cam, GRID, FINE["volume_step_min"],
+                                  alpha_min=FINE["alpha_min"])
+    return float(np.sum(image * weights))
+
+
+def test_forward_matches_the_reference(scene):
+    parameters, cam, _ = scene
+    engine = DifferentiableRender(parameters, RenderSettings(**FINE)).forward(cam)
+    reference = render_volume_on_grid(Float64Cloud(parameters.arrays()), cam, GRID, FINE["volume_step_min"],
+                                      alpha_min=FINE["alpha_min"])
+    assert np.abs(engine - reference).max() < 1e-5
+    assert reference[..., 3].max() > 0.5  # the Gaussians overlap: transmittance matters
+
+
+@pytest.mark.parametrize("name", PARAMETER_NAMES)
+def test_gradient_matches_float64_differences(scene, name):
+    """Directional derivatives along random directions of one parameter kind (all its entries at once)."""
+    parameters, cam, weights = scene
+    gradient = getattr(analytic_gradients(parameters, cam, weights, **FINE), name).astype(np.float64)
+    base = {k: v.astype(np.float64) for k, v in parameters.arrays().items()}
+    rng = np.random.default_rng(list(PARAMETER_NAMES).index(name))
+    size = np.linalg.norm(gradient)  # a random direction's derivative is about this large
+    assert size > 1e-2  # the parameter does move the image
+    for _ in range(DIRECTIONS):
+        direction = rng.normal(size=base[name].shape)
+        shifted = [{**base, name: base[name] + sign * STEP * direction} for sign in (1, -1)]
+        numeric = (grid_loss(shifted[0], cam, weights) - grid_loss(shifted[1], cam, weights)) / (2 * STEP)
+        analytic = float(np.sum(gradient * direction))
+        assert abs(analytic - numeric) < RELATIVE_ERROR * size, (analytic, numeric)
+
+
+@pytest.fixture(scope="module")
+def sh1_scene():
+    rng = np.random.default_rng(11)
+    parameters = random_parameters(rng, 6, sh_degree=1)
+    cam = camera()
+    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    return parameters, cam, weights, analytic_gradients(parameters, cam, weights, **SMOOTH)
+
+
+@pytest.mark.parametrize("name", PARAMETER_NAMES)
+def test_gradient_matches_float32_engine_differences(sh1_scene, name):
+    parameters, cam, weights, gradients = sh1_scene
+    numeric = finite_difference(parameters, name, cam, weights, loss=engine_loss, step=FLOAT32_STEP, **SMOOTH)
+    assert np.linalg.norm(numeric) > 1e-2
+    assert relative_error(getattr(gradients, name), numeric) < FLOAT32_RELATIVE_ERROR
+
+
+def test_clamped_density_passes_no_opacity_gradient():
+    """Beyond opacity 0.99 the density no longer grows (docs/rendering_model.md): no gradient on that Gaussian's
+    opacity logit, while its shape and colour still have theirs."""
+    rng = np.random.default_rng(3)
+    parameters = random_parameters(rng, 3, sh_degree=0, opacity=(0.4, 0.6))
+    parameters.opacity_logits[0] = 8.0
+    cam = camera(6, 5)
+    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    gradients = analytic_gradients(parameters, cam, weights, **SMOOTH)
+    assert gradients.opacity_logits[0] == 0 and gradients.opacity_logits[1:].all()
+    assert gradients.means[0].any() and gradients.sh[0].any()
+    numeric = finite_difference(parameters, "opacity_logits", cam, weights, loss=engine_loss, step=FLOAT32_STEP,
+                                **SMOOTH)
+    assert relative_error(gradients.opacity_logits, numeric) < FLOAT32_RELATIVE_ERROR
+
+
+def test_weights_are_compositing_weights(sh1_scene):
+    parameters, cam, _, gradients = sh1_scene
+    rgba = DifferentiableRender(parameters, RenderSettings(**SMOOTH)).forward(cam)
+    # Each step's absorption T (1 - e^-x) is shared out over its Gaussians by depth: the weights sum to alpha.
+    assert np.isclose(gradients.weights.sum(), rgba[..., 3].sum(), rtol=1e-5)
+    assert (gradients.weights > 0).all()
+
+
+def test_gradients_are_reproducible_and_local(sh1_scene):
+    parameters, cam, weights, gradients = sh1_scene
+    again = analytic_gradients(parameters, cam, weights, **SMOOTH)
+    for name in PARAMETER_NAMES:
+        np.testing.assert_array_equal(getattr(again, name), getattr(gradients, name), err_msg=name)
+    none = analytic_gradients(parameters, cam, np.zeros_like(weights), **SMOOTH)
+    assert not any(a.any() for a in none.arrays().values())
+
