@@ -1,4 +1,4 @@
-"""The volume backward pass against finite differences.
+"""The volume backward pass against finite differences, and volume training end to end.
 
 As in test_train_gradients.py, the loss is a fixed random linear function of the premultiplied RGBA, and the
 scenes are small and smooth (alpha_min tiny, so that the field's cut-off at the bounds is negligible;
@@ -13,15 +13,22 @@ transmittance_min 0, so that no ray stops early). Two references:
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+import splatray as sr
+from splatray.cli import main
+from splatray.datasets import View
 from splatray.render import RenderSettings
 from splatray.train.differentiable import DifferentiableRender
 from splatray.train.parameters import PARAMETER_NAMES
+from splatray.train.trainer import Trainer
 
 from test_train_gradients import (Float64Cloud, analytic_gradients, camera, engine_loss, finite_difference,
                                   random_parameters, relative_error)
+from test_train_optimizer import synthetic_config
 from volume_reference import render_volume_on_grid
 
 SMOOTH = dict(method="volume", alpha_min=1e-9, transmittance_min=0.0)
@@ -124,3 +131,50 @@ def test_gradients_are_reproducible_and_local(sh1_scene):
     none = analytic_gradients(parameters, cam, np.zeros_like(weights), **SMOOTH)
     assert not any(a.any() for a in none.arrays().values())
 
+
+# ------------------------------------------------------------------------------------ training
+
+SIZE = 32
+
+
+def volume_views(count: int = 12):
+    """Views around 24 known Gaussians, rendered by the engine's volume method over black."""
+    rng = np.random.default_rng(1)
+    n = 24
+    truth = sr.GaussianCloud.from_colors(rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.08, 0.2, (n, 3)),
+                                         rng.normal(size=(n, 4)), rng.uniform(0.5, 0.95, n),
+                                         rng.uniform(0.1, 0.9, (n, 3))).sanitized()
+    views = []
+    for i in range(count):
+        angle = 2 * np.pi * i / count
+        cam = sr.Camera.look_at((3 * np.cos(angle), 3 * np.sin(angle), 0.8 * (-1) ** i), (0, 0, 0), (0, 0, 1),
+                                40, SIZE, SIZE)
+        image = sr.render(truth, cam, method="volume").rgba[..., :3]
+        views.append(View(f"view{i}", cam, np.ascontiguousarray(image)))
+    return views
+
+
+def test_volume_training_recovers_a_known_scene():
+    """Measured: 32.1 dB from 12.7; with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
+    27.8 dB."""
+    views = volume_views()
+    trainer = Trainer(views, synthetic_config(method="volume", iterations=400, densify_until=300))
+    assert trainer.settings.method == "volume" and trainer.settings.volume_beta == pytest.approx(
+        44 / 2, rel=0.01)  # steps of two pixel footprints: the views' focal length is 44 pixels
+    trainer.run()
+    scores = trainer.evaluate(views)
+    assert scores["psnr"] >= 30.0, scores
+    assert len(trainer.parameters) <= 1000
+    # The density cannot grow past opacity 0.99, and the optimiser keeps every opacity under it, where the
+    # gradient is alive.
+    assert trainer.parameters.opacities().max() < sr._core.DENSITY_OPACITY_MAX
+
+
+def test_train_command_trains_through_the_volume_method(data_dir, tmp_path):
+    out = tmp_path / "run"
+    common = [str(data_dir / "hotdog_dummy"), "--out", str(out), "--patch", "16", "--sh-degree", "0", "--quiet"]
+    assert main(["train", *common, "--iterations", "2", "--method", "volume"]) == 0
+    scores = json.loads((out / "eval.json").read_text())
+    assert scores["method"] == "volume" and scores["iterations"] == 2
+    config = json.loads(np.load(out / "checkpoint.npz")["meta"].tobytes())["config"]
+    assert config["method"] == "volume"  # what --resume continues with

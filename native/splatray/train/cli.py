@@ -23,6 +23,7 @@ from tqdm import tqdm
 from ..datasets import TEST_EVERY, load_dataset
 from ..io import save
 from ..io.files import write_atomically
+from .differentiable import DIFFERENTIABLE_METHODS
 from .trainer import TrainConfig, Trainer, TrainingDiverged
 
 CHECKPOINT = "checkpoint.npz"
@@ -40,6 +41,9 @@ def add_train_parser(subparsers) -> None:
     defaults = TrainConfig()
     p.add_argument("--iterations", type=int, help=f"default {defaults.iterations}; with --resume, a new total")
     p.add_argument("--max-minutes", type=float, help="stop after this much training time (with --resume too)")
+    p.add_argument("--method", choices=DIFFERENTIABLE_METHODS, default=defaults.method,
+                   help="the render method trained through (and scored with): kbuffer (particles) or volume (a "
+                        "density field); a resumed run keeps its checkpoint's")
     p.add_argument("--budget", type=int, default=defaults.budget, help="most Gaussians densification may reach")
     p.add_argument("--sh-degree", type=int, default=defaults.sh_degree)
     p.add_argument("--background", type=float, nargs=3, default=defaults.background, metavar=("R", "G", "B"),
@@ -61,9 +65,9 @@ def add_train_parser(subparsers) -> None:
 
 def _config(args) -> TrainConfig:
     d = TrainConfig()
-    return TrainConfig(iterations=args.iterations or d.iterations, budget=args.budget, sh_degree=args.sh_degree,
-                       background=tuple(args.background), patch_size=args.patch, seed=args.seed,
-                       checkpoint_interval=args.checkpoint_every, threads=args.threads,
+    return TrainConfig(method=args.method, iterations=args.iterations or d.iterations, budget=args.budget,
+                       sh_degree=args.sh_degree, background=tuple(args.background), patch_size=args.patch,
+                       seed=args.seed, checkpoint_interval=args.checkpoint_every, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
                        **{name: getattr(d, name) * args.lr_scale for name in (
                            "lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations",

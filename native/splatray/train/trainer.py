@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import _core
 from ..camera import Camera
 from ..cloud import SH_C0, morton_order
 from ..datasets import View
@@ -19,14 +20,17 @@ from ..io.files import write_atomically
 from ..metrics import psnr
 from ..render import RenderSettings
 from .adam import Adam
-from .density import DensityConfig, DensityStatistics, densify_and_prune, reset_opacities
-from .differentiable import DifferentiableRender, Gradients
+from .density import DensityConfig, DensityStatistics, densify_and_prune, focal_length_pixels, reset_opacities
+from .differentiable import DIFFERENTIABLE_METHODS, DifferentiableRender, Gradients
 from .losses import isotropy, photometric, ssim
 from .neighbours import neighbour_distances
 from .parameters import PARAMETER_NAMES, GaussianParameters, logit
 from .patches import random_patch
 
 CHECKPOINT_VERSION = 1
+# The volume method's density stops growing at this opacity (docs/rendering_model.md), and with it the opacity's
+# gradient: training keeps the opacities just under it (see Trainer.step).
+VOLUME_LOGIT_MAX = float(logit(np.float64(_core.DENSITY_OPACITY_MAX))) - 1e-3
 
 
 class TrainingDiverged(RuntimeError):
@@ -35,6 +39,7 @@ class TrainingDiverged(RuntimeError):
 
 @dataclass
 class TrainConfig:
+    method: str = "kbuffer"             # the render method trained through: kbuffer or volume
     iterations: int = 7000
     max_seconds: float | None = None   # stop early after this much training time
     seed: int = 0
@@ -69,10 +74,17 @@ class TrainConfig:
     checkpoint_interval: int = 500
     threads: int = 0
     render: dict = field(default_factory=dict)  # RenderSettings overrides (k, alpha_min, ...)
+    # volume: the march's step at distance t spans this many pixel footprints (volume_beta = the views' focal
+    # length in pixels over it), unless render sets volume_beta
+    volume_step_pixels: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.method not in DIFFERENTIABLE_METHODS:
+            raise ValueError(f"train: method '{self.method}' is not one of {DIFFERENTIABLE_METHODS}")
         if self.iterations < 1 or self.budget < 1 or self.initial_count < 1:
             raise ValueError("train: iterations, budget and initial_count must be at least 1")
+        if not self.volume_step_pixels > 0:
+            raise ValueError(f"train: volume_step_pixels {self.volume_step_pixels} must be positive")
         if not 0 <= self.sh_degree <= 3:
             raise ValueError(f"train: sh_degree {self.sh_degree} is not in 0..3")
         for name in ("lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations", "lr_opacity_logits",
@@ -82,7 +94,7 @@ class TrainConfig:
         self.background = tuple(float(c) for c in self.background)
 
     def render_settings(self) -> RenderSettings:
-        return RenderSettings(threads=self.threads, **self.render)
+        return RenderSettings(method=self.method, threads=self.threads, **self.render)
 
     def density(self) -> DensityConfig:
         return DensityConfig(self.gradient_threshold, self.clone_max_scale, self.prune_opacity,
@@ -159,6 +171,13 @@ class Trainer:
         self.views, self.config = views, config
         self.background = np.asarray(config.background, np.float32)
         self.settings = config.render_settings()
+        if config.method == "volume" and "volume_beta" not in config.render:
+            # The step t / beta is then the footprint of volume_step_pixels pixels at t: the march resolves depth
+            # about as finely as the views resolve the image. Each Gaussian's optical depth over a step is exact
+            # whatever its length; a step only mixes the colours within it regardless of their order, and
+            # finer steps cost time in proportion (docs/training.md measures both).
+            focal = float(np.median([focal_length_pixels(v.camera) for v in views]))
+            self.settings = dataclasses.replace(self.settings, volume_beta=focal / config.volume_step_pixels)
         self.rng = np.random.default_rng(config.seed)
         centre, distance = scene_frame(views)
         if points is not None and len(points):
@@ -232,6 +251,10 @@ class Trainer:
             raise TrainingDiverged(f"train: non-finite loss or gradients at iteration {self.iteration}")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is caught just below, by value
             self.adam.step(self.parameters, grads.arrays(), self.learning_rates(), rows=np.flatnonzero(grads.weights))
+        if c.method == "volume":
+            # A projected step: past opacity 0.99 a Gaussian's density, and so its opacity gradient, would stall;
+            # held just under it, it keeps a gradient that can bring it back down.
+            np.minimum(self.parameters.opacity_logits, VOLUME_LOGIT_MAX, out=self.parameters.opacity_logits)
         if not self.parameters.is_finite():
             raise TrainingDiverged(f"train: non-finite parameters after iteration {self.iteration} "
                                    "(is a learning rate too high?)")
@@ -300,7 +323,8 @@ class Trainer:
         scores = [(psnr(np.clip(image, 0, 1), v.image), ssim(np.clip(image, 0, 1), v.image))
                   for v in views for image in [self.render_image(v)]]
         return {"psnr": float(np.mean([s[0] for s in scores])), "ssim": float(np.mean([s[1] for s in scores])),
-                "gaussians": len(self.parameters), "views": len(views), "iterations": self.iteration,
+                "method": self.config.method, "gaussians": len(self.parameters), "views": len(views),
+                "iterations": self.iteration,
                 "train_seconds": self.seconds, "eval_seconds": time.perf_counter() - start}
 
     # --- checkpoints ----------------------------------------------------------------------------------
