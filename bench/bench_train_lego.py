@@ -7,8 +7,11 @@ Gaussians and scores it at the same times: Mitsuba 3's differentiable `ellipsoid
 bench_train_lego.{json,md,png} (into docs/ unless --out says otherwise): held-out PSNR / SSIM, Gaussian count,
 wall time, and charts of PSNR against training time and against Gaussian count, both trainers on each. The
 issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ahead of the peer.
+`--method volume` trains (and scores) splatray through the volume method instead, into
+bench_train_lego_volume.{json,md,png}.
 
 Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120] [--no-peer] [--out FOLDER]
+       [--method kbuffer|volume]
 """
 
 from __future__ import annotations
@@ -116,12 +119,14 @@ def main() -> int:
     parser.add_argument("--eval-every", type=float, default=120.0, help="seconds of training between scores")
     parser.add_argument("--no-peer", action="store_true", help="train splatray only")
     parser.add_argument("--out", type=Path, default=DOCS, help="folder for the JSON, PNG and Markdown (docs/)")
+    parser.add_argument("--method", choices=("kbuffer", "volume"), default="kbuffer", help="render method trained")
     args = parser.parse_args()
+    name = "bench_train_lego" + ("" if args.method == "kbuffer" else f"_{args.method}")
     seconds = args.minutes * 60
 
     dataset = DATA_ROOT / "lego_200"
     train_views, test_views = (load_nerf_synthetic(dataset, split) for split in ("train", "test"))
-    config = TrainConfig(max_seconds=seconds, budget=FLOOR_GAUSSIANS)
+    config = TrainConfig(method=args.method, max_seconds=seconds, budget=FLOOR_GAUSSIANS)
     trainer = Trainer(train_views, config)
     # The peer starts from these exact values; copies, because training updates the arrays in place.
     initial = GaussianParameters(**{name: a.copy() for name, a in trainer.parameters.arrays().items()})
@@ -159,9 +164,9 @@ def main() -> int:
     result["floor"] = {"psnr": FLOOR_DB, "minutes": FLOOR_MINUTES, "gaussians": FLOOR_GAUSSIANS,
                        "ahead_of_peer": None if args.no_peer else ahead, "met": passed}
 
-    write_json(args.out / "bench_train_lego.json", result)
-    (args.out / "bench_train_lego.md").write_text(markdown(result))
-    chart(result, args.out / "bench_train_lego.png")
+    write_json(args.out / f"{name}.json", result)
+    (args.out / f"{name}.md").write_text(markdown(result))
+    chart(result, args.out / f"{name}.png")
     print(f"final: {final['psnr']:.2f} dB, SSIM {final['ssim']:.4f}, {final['gaussians']} Gaussians, "
           f"{final['train_seconds']:.0f} s; floor {'met' if passed else 'NOT met'}", file=sys.stderr)
     if "peer" in result:
