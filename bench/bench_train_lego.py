@@ -8,7 +8,8 @@ bench_train_lego.{json,md,png} (into docs/ unless --out says otherwise): held-ou
 wall time, and charts of PSNR against training time and against Gaussian count, both trainers on each. The
 issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ahead of the peer.
 `--method volume` trains (and scores) splatray through the volume method instead, into
-bench_train_lego_volume.{json,md,png}.
+bench_train_lego_volume.{json,md,png}, and compares it with the kbuffer run's bench_train_lego.json there.
+The trained scene is saved to out/bench_train_lego[_volume].ply for the render benchmarks.
 
 Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120] [--no-peer] [--out FOLDER]
        [--method kbuffer|volume]
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 from pathlib import Path
@@ -25,13 +27,15 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from common import DATA_ROOT, DOCS, cpu_load, format_table, machine_info, save_figure, write_json
+import splatray as sr
+from common import DATA_ROOT, DOCS, REPO_ROOT, cpu_load, format_table, machine_info, save_figure, write_json
 from splatray.datasets import load_nerf_synthetic
 from splatray.metrics import psnr
 from splatray.train.parameters import GaussianParameters
 from splatray.train.trainer import TrainConfig, Trainer
 
 FLOOR_DB, FLOOR_MINUTES, FLOOR_GAUSSIANS = 28.0, 20.0, 100_000
+VOLUME_GAP_DB = 0.5  # issue 6: volume-trained lego within this of kbuffer's held-out PSNR
 COLUMNS = ["train_seconds", "iterations", "gaussians", "psnr", "ssim"]
 PEER_NAME = "Mitsuba 3 (ellipsoids, volprim_rf_basic)"
 
@@ -89,6 +93,11 @@ def markdown(result: dict) -> str:
                  f"(view {check['view']}) is {check['psnr_mitsuba_vs_splatray']:.2f} dB from splatray's "
                  f"({check['psnr_mitsuba_vs_target']:.2f} and {check['psnr_splatray_vs_target']:.2f} dB from the "
                  f"target).\n\n{ahead_line(result)}")
+    versus = result.get("versus_kbuffer")
+    if versus is not None:
+        text += (f"\n\nAgainst kbuffer's run ({versus['source']}): {result['final']['psnr']:.2f} dB against "
+                 f"{versus['psnr']:.2f} dB, {result['final']['psnr'] - versus['psnr']:+.2f} dB (the issue asks for "
+                 f"-0.5 dB or better: {'met' if versus['met'] else 'not met'}).")
     floor = result["floor"]
     text += (f"\n\nFloor (>= {FLOOR_DB} dB, <= {FLOOR_GAUSSIANS:,} Gaussians, {FLOOR_MINUTES:g} min, ahead of the "
              f"peer): {'met' if floor['met'] else 'not met'}"
@@ -98,7 +107,9 @@ def markdown(result: dict) -> str:
 
 def chart(result: dict, path: Path) -> None:
     fig, (by_time, by_count) = plt.subplots(1, 2, figsize=(10, 4))
-    curves = [("splatray", result["curve"])]
+    curves = [(f"splatray ({result['method']})", result["curve"])]
+    if result.get("versus_kbuffer") is not None:
+        curves.append(("splatray (kbuffer)", result["versus_kbuffer"]["curve"]))
     if result.get("peer") is not None:
         curves.append((PEER_NAME, result["peer"]["curve"]))
     for label, curve in curves:
@@ -134,7 +145,17 @@ def main() -> int:
     curve = scored_training(trainer, test_views, seconds, args.eval_every, "splatray")
     final = curve[-1]
     result = {"benchmark": "train_lego_200", "machine": machine_info(), "minutes": args.minutes,
-              "final": final, "curve": curve, "config": vars(config), "cpu_load_before": load_before}
+              "method": args.method, "final": final, "curve": curve, "config": vars(config),
+              "cpu_load_before": load_before}
+    model = REPO_ROOT / "out" / f"{name}.ply"  # the trained scene, for the render benchmarks
+    model.parent.mkdir(parents=True, exist_ok=True)
+    sr.save(trainer.parameters.to_cloud(source=str(model)), model)
+    kbuffer_run = args.out / "bench_train_lego.json"
+    if args.method != "kbuffer" and kbuffer_run.exists():
+        reference = json.loads(kbuffer_run.read_text())
+        result["versus_kbuffer"] = {"source": kbuffer_run.name, "psnr": reference["final"]["psnr"],
+                                    "curve": reference["curve"],
+                                    "met": final["psnr"] >= reference["final"]["psnr"] - VOLUME_GAP_DB}
 
     ahead = True
     if not args.no_peer:

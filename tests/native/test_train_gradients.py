@@ -88,12 +88,18 @@ def relative_error(analytic, numeric) -> float:
     return float(np.linalg.norm(analytic - numeric) / max(np.linalg.norm(numeric), 1e-12))
 
 
-@pytest.fixture(scope="module")
-def scene():
-    rng = np.random.default_rng(7)
-    parameters = random_parameters(rng, 6, sh_degree=3)
+def gradient_scene(seed: int, sh_degree: int):
+    """Six random Gaussians, the small camera and a random loss gradient per pixel and channel."""
+    rng = np.random.default_rng(seed)
+    parameters = random_parameters(rng, 6, sh_degree=sh_degree)
     cam = camera()
     weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    return parameters, cam, weights
+
+
+@pytest.fixture(scope="module")
+def scene():
+    parameters, cam, weights = gradient_scene(7, sh_degree=3)
     return parameters, cam, weights, analytic_gradients(parameters, cam, weights, **SMOOTH)
 
 

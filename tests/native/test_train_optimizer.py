@@ -18,8 +18,8 @@ from splatray.train.trainer import TrainConfig, Trainer, TrainingDiverged
 SIZE = 32
 
 
-def synthetic_views(count: int = 12) -> list[View]:
-    """Views around 24 known Gaussians, rendered by the engine over black."""
+def synthetic_views(count: int = 12, method: str = "kbuffer") -> list[View]:
+    """Views around 24 known Gaussians, rendered by the engine's `method` over black."""
     rng = np.random.default_rng(1)
     n = 24
     truth = sr.GaussianCloud.from_colors(rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.08, 0.2, (n, 3)),
@@ -30,7 +30,8 @@ def synthetic_views(count: int = 12) -> list[View]:
         angle = 2 * np.pi * i / count
         camera = sr.Camera.look_at((3 * np.cos(angle), 3 * np.sin(angle), 0.8 * (-1) ** i), (0, 0, 0), (0, 0, 1),
                                    40, SIZE, SIZE)
-        views.append(View(f"view{i}", camera, np.ascontiguousarray(sr.render(truth, camera).rgba[..., :3])))
+        image = sr.render(truth, camera, method=method).rgba[..., :3]
+        views.append(View(f"view{i}", camera, np.ascontiguousarray(image)))
     return views
 
 

@@ -20,15 +20,14 @@ import pytest
 
 import splatray as sr
 from splatray.cli import main
-from splatray.datasets import View
 from splatray.render import RenderSettings
 from splatray.train.differentiable import DifferentiableRender
 from splatray.train.parameters import PARAMETER_NAMES
 from splatray.train.trainer import Trainer
 
 from test_train_gradients import (Float64Cloud, analytic_gradients, camera, engine_loss, finite_difference,
-                                  random_parameters, relative_error)
-from test_train_optimizer import synthetic_config
+                                  gradient_scene, random_parameters, relative_error)
+from test_train_optimizer import synthetic_config, synthetic_views
 from volume_reference import render_volume_on_grid
 
 SMOOTH = dict(method="volume", alpha_min=1e-9, transmittance_min=0.0)
@@ -43,11 +42,7 @@ DIRECTIONS = 3
 
 @pytest.fixture(scope="module")
 def scene():
-    rng = np.random.default_rng(7)
-    parameters = random_parameters(rng, 6, sh_degree=3)
-    cam = camera()
-    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
-    return parameters, cam, weights
+    return gradient_scene(7, sh_degree=3)
 
 
 def grid_loss(arrays, cam, weights) -> float:
@@ -84,10 +79,7 @@ def test_gradient_matches_float64_differences(scene, name):
 
 @pytest.fixture(scope="module")
 def sh1_scene():
-    rng = np.random.default_rng(11)
-    parameters = random_parameters(rng, 6, sh_degree=1)
-    cam = camera()
-    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    parameters, cam, weights = gradient_scene(11, sh_degree=1)
     return parameters, cam, weights, analytic_gradients(parameters, cam, weights, **SMOOTH)
 
 
@@ -134,30 +126,10 @@ def test_gradients_are_reproducible_and_local(sh1_scene):
 
 # ------------------------------------------------------------------------------------ training
 
-SIZE = 32
-
-
-def volume_views(count: int = 12):
-    """Views around 24 known Gaussians, rendered by the engine's volume method over black."""
-    rng = np.random.default_rng(1)
-    n = 24
-    truth = sr.GaussianCloud.from_colors(rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.08, 0.2, (n, 3)),
-                                         rng.normal(size=(n, 4)), rng.uniform(0.5, 0.95, n),
-                                         rng.uniform(0.1, 0.9, (n, 3))).sanitized()
-    views = []
-    for i in range(count):
-        angle = 2 * np.pi * i / count
-        cam = sr.Camera.look_at((3 * np.cos(angle), 3 * np.sin(angle), 0.8 * (-1) ** i), (0, 0, 0), (0, 0, 1),
-                                40, SIZE, SIZE)
-        image = sr.render(truth, cam, method="volume").rgba[..., :3]
-        views.append(View(f"view{i}", cam, np.ascontiguousarray(image)))
-    return views
-
-
 def test_volume_training_recovers_a_known_scene():
     """Measured: 32.1 dB from 12.7; with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
     27.8 dB."""
-    views = volume_views()
+    views = synthetic_views(method="volume")
     trainer = Trainer(views, synthetic_config(method="volume", iterations=400, densify_until=300))
     assert trainer.settings.method == "volume" and trainer.settings.volume_beta == pytest.approx(
         44 / 2, rel=0.01)  # steps of two pixel footprints: the views' focal length is 44 pixels

@@ -28,7 +28,9 @@ inline float dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
 inline Vec3 cross(Vec3 a, Vec3 b) { return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x}; }
 inline float length(Vec3 a) { return std::sqrt(dot(a, a)); }
 inline Vec3 normalize(Vec3 a) { return a * (1.0f / length(a)); }
-inline Vec3 max(Vec3 a, float s) { return {std::fmax(a.x, s), std::fmax(a.y, s), std::fmax(a.z, s)}; }
+// Written as compares (not fmax, a library call on baseline x86-64); NaN components become s, as with fmax.
+inline float max_or(float a, float s) { return a > s ? a : s; }
+inline Vec3 max(Vec3 a, float s) { return {max_or(a.x, s), max_or(a.y, s), max_or(a.z, s)}; }
 
 // Row-major 3x3 matrix.
 struct Mat3 {

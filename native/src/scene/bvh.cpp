@@ -108,7 +108,7 @@ inline bool bound_entry(const Particle& p, const CloudGeometry& geometry, float 
 // Alpha of a peak, or false where it is under alpha_min (checked on the log first, to skip most exp calls).
 inline bool peak_alpha(float log_alpha, const GaussianResponse& response, float& alpha) {
     if (!(log_alpha >= response.log_alpha_min)) return false;
-    alpha = std::fmin(response.alpha_max, std::exp(log_alpha));
+    alpha = std::min(response.alpha_max, std::exp(log_alpha));  // finite: log_alpha is bounded below
     return alpha >= response.alpha_min;
 }
 
@@ -155,7 +155,7 @@ void cloud_overlap(const RTCIntersectFunctionNArguments* args, TraceContext* con
                          RTCRayN_org_z(rays, N, i), RTCRayN_dir_x(rays, N, i), RTCRayN_dir_y(rays, N, i),
                          RTCRayN_dir_z(rays, N, i), RTCRayN_tnear(rays, N, i), tfar, t_enter))
             continue;
-        const float alpha = std::fmin(context->response->alpha_max, p.opacity);
+        const float alpha = std::min(context->response->alpha_max, p.opacity);
         const GaussianHit hit{t_enter, alpha, args->context->instID[0], args->primID};
         pull_in(args, i, context->collectors[RTCRayN_id(rays, N, i)]->add(hit, tfar));
     }
