@@ -186,7 +186,9 @@ def test_adaptive_step_saves_work_at_equal_accuracy():
     else:
         pytest.fail(f"no fixed step reaches the adaptive step's {db:.1f} dB")
     assert counts(adaptive)[0] < 0.65 * counts(fixed)[0], (step, counts(adaptive), counts(fixed))
-    assert counts(adaptive)[1] < 0.8 * counts(fixed)[1], (step, counts(adaptive), counts(fixed))
+    # Slabs double in length while they find Gaussians (render/volume.cpp), so the traversals no longer grow with
+    # the number of steps: the adaptive step needs no more of them.
+    assert counts(adaptive)[1] <= counts(fixed)[1], (step, counts(adaptive), counts(fixed))
 
 
 # ------------------------------------------------------------------------------------- stability

@@ -1,12 +1,13 @@
 // Volume method (RayGaussX-style): the Gaussians as one density field, sigma(x) = sum_l sigma_l G_l(x), whose
 // radiance is the density-weighted mix of their colours, integrated by emission-absorption along the ray.
 //
-// The ray is marched in slabs. One overlap traversal gathers every Gaussian whose bound crosses the slab; the
-// slab's samples then evaluate only those. Each step holds the density and colour of its midpoint, so its
-// opacity is exact for that piece: 1 - exp(-sigma dt), and its radiance weight T dt (1 - e^-x) / x, x = sigma dt.
-// Empty space is skipped: a slab that gathers nothing is followed by a closest-entry traversal that jumps to the
-// next Gaussian (or ends the ray), and inside a slab the march starts at its first Gaussian and ends after its
-// last. The step grows with distance and as the transmittance falls (RayGaussX's adaptive step).
+// The ray is marched in slabs. An overlap traversal gathers the Gaussians whose bound crosses the slab and that
+// earlier slabs did not gather (each Gaussian is gathered once per ray and kept until the march passes its exit);
+// a step then evaluates only the Gaussians it may cross. Within a step each Gaussian's optical depth is exact (an
+// erf difference), composited as emission-absorption with constant properties. Slabs double in length while they
+// find Gaussians. Empty space is skipped: a slab that gathers nothing is followed by a closest-entry traversal
+// that jumps to the next Gaussian (or ends the ray), and inside a slab the march jumps over the gaps between its
+// Gaussians' bounds. The step grows with distance and as the transmittance falls (RayGaussX's adaptive step).
 // The backward pass (train/backward_volume.cpp) replays this very march through march_volume (render/volume.h).
 #include <algorithm>
 #include <cmath>
@@ -20,6 +21,9 @@ namespace splatray {
 namespace {
 
 constexpr double kSqrtPi = 1.7724538509055160273;
+// Slabs double in length, up to this many times volume_slab_steps steps, while the march finds Gaussians in
+// them (a Gaussian is gathered once per ray, but every traversal tests the ones it carries again).
+constexpr double kMaxSlabGrowth = 16;
 
 // Where the ray meets an instance's cloud, in its object space (t is the same parameter in both spaces).
 struct ObjectRay {
@@ -39,14 +43,21 @@ struct ObjectRay {
     }
 };
 
-// Collects the field of the Gaussians an overlap traversal reports (a slab's), colours included.
+// Collects the field of the Gaussians an overlap traversal reports (a slab's); their colours on demand.
 class FieldGather final : public HitCollector {
 public:
     FieldGather(const Scene& scene, const Ray& ray, const RenderSettings& settings, std::vector<FieldGaussian>& field)
         : scene_(scene), ray_(ray), settings_(settings), shading_(scene, ray, settings), field_(field),
           log_density_scale_(std::log(settings.density_scale)) {}
 
+    // The next traversal starts at `tnear`; if `known`, where the previous one ended: the Gaussians it reports
+    // entered before tnear (reported at tnear) were reported by that one, and are not gathered again.
+    void start(float tnear, bool known) {
+        known_before_ = known ? tnear : -std::numeric_limits<float>::infinity();
+    }
+
     float add(const GaussianHit& hit, float tfar) override {
+        if (hit.t <= known_before_) return tfar;
         object_.enter(scene_, ray_, hit.instance);
         const Particle& p = object_.cloud->particle(hit.index);
         const Vec3 o = object_.origin, d = object_.direction;
@@ -59,9 +70,12 @@ public:
         const double rate = std::sqrt(0.5 * profile.dd), density = std::exp(log_density);
         field_.push_back(FieldGaussian{profile.peak, rate, density, density * (0.5 * kSqrtPi) / rate,
                                        profile.peak - half, profile.peak + half, 0, 0,
-                                       shading_.color(hit.instance, hit.index), hit.instance, hit.index});
+                                       Vec3(), hit.instance, hit.index, 0});
         return tfar;
     }
+
+    // A gathered Gaussian's colour along the ray (asked once the march enters it).
+    Vec3 color(const FieldGaussian& g) { return shading_.color(g.instance, g.index); }
 
 private:
     const Scene& scene_;
@@ -71,6 +85,7 @@ private:
     std::vector<FieldGaussian>& field_;
     ObjectRay object_;
     float log_density_scale_;
+    float known_before_ = -std::numeric_limits<float>::infinity();
 };
 
 // The closest-entry query: pulls the far end in to the nearest bound entered.
@@ -102,10 +117,14 @@ bool clip_to_box(const Ray& ray, const Box& box, float& t0, float& t1) {
 
 // Marches one ray through the field up to its first surface. Without emission only the transmittance is kept
 // (shadow rays), and the march stops at the first surface.
+//
+// Each Gaussian is gathered once per ray: a slab's traversal starts where the previous one ended and skips the
+// Gaussians that one reported (GaussianQuery::overlap tells them), which are carried over. The gathered
+// Gaussians wait, sorted by where the ray enters them, until a step reaches them, and leave the field once the
+// march has passed their exit: a step evaluates only the Gaussians whose bound it may cross.
 class Marcher {
 public:
-    Marcher(const Scene& scene, const RenderSettings& settings, std::vector<FieldGaussian>& field)
-        : scene_(scene), settings_(settings), field_(field),
+    Marcher(const Scene& scene, const RenderSettings& settings) : scene_(scene), settings_(settings),
           response_(settings.alpha_min, settings.alpha_max) {}
 
     // `observer` (the backward replay) is told every step; it needs emission.
@@ -117,15 +136,36 @@ public:
         const bool skip = settings_.volume_skip_empty;
         double t = t_begin, transmittance = 1;
         uint32_t samples = 0;
+        field_.clear();
+        waiting_.clear();
+        size_t next_waiting = 0;  // waiting_[next_waiting...] have not been entered yet
+        FieldGather gather(scene_, ray, settings_, waiting_);
+        float gathered_to = -std::numeric_limits<float>::infinity();  // where the last traversal ended
+        double growth = 1;  // the slab's length in units of volume_slab_steps steps
         while (t < t_end) {
-            // Gather the slab's Gaussians (and the surface, if there is one inside the slab).
-            const double slab_length = settings_.volume_slab_steps * step(t, transmittance, length_);
+            // Gather the slab's Gaussians not met yet (and the surface, if there is one inside the slab).
+            const double slab_length = growth * settings_.volume_slab_steps * step(t, transmittance, length_);
+            if (skip) growth = std::min(2 * growth, kMaxSlabGrowth);
             const float slab_begin = float(t);
             const float slab_end = float(std::min(double(t_end), std::max(t + slab_length, double(std::nextafter(slab_begin, t_end)))));
-            field_.clear();
-            FieldGather gather(scene_, ray, settings_, field_);
+            drop_exited(t);
+            waiting_.erase(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(next_waiting));
+            next_waiting = 0;
+            const size_t waited = waiting_.size();
+            gather.start(slab_begin, slab_begin == gathered_to);
             const SurfaceHit surface = trace(ray, slab_begin, slab_end, gather);
-            if (field_.empty() && skip) {
+            gathered_to = slab_end;
+            if (waiting_.size() > waited) {
+                const auto by_entry = [](const FieldGaussian& a, const FieldGaussian& b) {
+                    if (a.enter != b.enter) return a.enter < b.enter;
+                    return a.instance != b.instance ? a.instance < b.instance : a.index < b.index;
+                };
+                std::sort(waiting_.begin() + std::ptrdiff_t(waited), waiting_.end(), by_entry);
+                std::inplace_merge(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(waited), waiting_.end(),
+                                   by_entry);
+            }
+            const bool empty = field_.empty() && waiting_.empty();
+            if (empty && skip) {
                 if (surface.valid()) {
                     segment.surface = surface;
                     break;
@@ -139,36 +179,50 @@ public:
                 }
                 if (!next.found()) break;
                 t = std::max(double(next.t), double(slab_end));
+                growth = 1;
                 continue;
             }
             double march_end = surface.valid() ? surface.t : slab_end;
-            if (skip && !field_.empty()) {
-                double first = field_[0].enter, last = field_[0].exit;
-                for (const FieldGaussian& g : field_) {
-                    first = std::min(first, g.enter);
-                    last = std::max(last, g.exit);
-                }
-                t = std::max(t, first);
+            if (skip && !empty) {
+                double last = -std::numeric_limits<double>::infinity();
+                for (const FieldGaussian& g : field_) last = std::max(last, g.exit);
+                for (const FieldGaussian& g : waiting_) last = std::max(last, g.exit);
                 march_end = std::min(march_end, last);
             }
-            for (FieldGaussian& g : field_) g.cdf = g.erf_at(t);
-            if (observer) observer->begin_slab(field_);
             bool saturated = false;
             while (t < march_end && !saturated) {
+                if (skip && field_.empty()) {  // a gap before the next Gaussian: jump to it
+                    if (next_waiting >= waiting_.size()) break;
+                    t = std::max(t, waiting_[next_waiting].enter);
+                    if (!(t < march_end)) break;
+                }
                 double t_next = std::min(march_end, t + step(t, transmittance, length_));
                 if (!(t_next > t)) t_next = std::nextafter(t, std::numeric_limits<double>::infinity());
+                // The Gaussians the step enters join the field.
+                while (next_waiting < waiting_.size() && waiting_[next_waiting].enter < t_next) {
+                    FieldGaussian& g = waiting_[next_waiting++];
+                    if (!(g.exit > t)) continue;
+                    g.cdf = g.erf_at(t);
+                    if (emission) g.color = gather.color(g);
+                    if (observer) observer->entered(g);
+                    field_.push_back(g);
+                }
                 // The step's optical depth x = sum of the Gaussians' exact integrals over it, and their
-                // integral-weighted colour.
+                // integral-weighted colour; the Gaussians it has passed leave the field.
                 MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3()};
-                for (FieldGaussian& g : field_) {
-                    g.depth = 0;
-                    if (t_next <= g.enter || t >= g.exit) continue;  // its cdf stays exact: clamped there
+                size_t kept = 0;
+                for (size_t i = 0; i < field_.size(); ++i) {
+                    FieldGaussian& g = field_[i];
+                    if (t >= g.exit) continue;
                     const double cdf = g.erf_at(t_next);
                     g.depth = g.half_mass * (cdf - g.cdf);
                     g.cdf = cdf;
                     s.optical_depth += g.depth;
                     if (emission) s.colored += g.color * float(g.depth);
+                    if (kept != i) field_[kept] = g;
+                    ++kept;
                 }
+                field_.resize(kept);
                 ++samples;
                 const double mid = 0.5 * (t + t_next), x = s.optical_depth;
                 t = t_next;
@@ -183,7 +237,7 @@ public:
                 transmittance *= 1 - absorbed;
                 if (observer) {
                     s.radiance = segment.radiance;
-                    observer->step(field_, s);
+                    observer->step(field_.data(), field_.size(), s);
                 }
                 saturated = transmittance < settings_.transmittance_min;  // nothing behind is visible
             }
@@ -222,6 +276,12 @@ private:
         return scene_.bvh().intersect(part, unused, response_, collector, GaussianQuery::overlap);
     }
 
+    // Leaves out the Gaussians the march has passed (their bound ends at or before t).
+    void drop_exited(double t) {
+        field_.erase(std::remove_if(field_.begin(), field_.end(), [t](const FieldGaussian& g) { return !(g.exit > t); }),
+                     field_.end());
+    }
+
     void finish(GaussianSegment& segment, double transmittance, uint32_t samples) {
         segment.transmittance = float(transmittance);
         segment.composited = samples;
@@ -231,7 +291,8 @@ private:
 
     const Scene& scene_;
     const RenderSettings& settings_;
-    std::vector<FieldGaussian>& field_;
+    std::vector<FieldGaussian> field_;    // entered, not yet passed, in the order they were entered
+    std::vector<FieldGaussian> waiting_;  // gathered, not yet entered, sorted by entry
     GaussianResponse response_;
     uint32_t traversals_ = 0;
 };
@@ -240,20 +301,17 @@ private:
 
 GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
                              MarchObserver* observer) {
-    std::vector<FieldGaussian> field;
-    return Marcher(scene, settings, field).march(ray, true, observer);
+    return Marcher(scene, settings).march(ray, true, observer);
 }
 
 void trace_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
                   GaussianSegment* segments) {
-    std::vector<FieldGaussian> field;
-    Marcher marcher(scene, settings, field);
+    Marcher marcher(scene, settings);
     for (int i = 0; i < count; ++i) segments[i] = marcher.march(rays[i], true);
 }
 
 float volume_transmittance(const Scene& scene, const Ray& ray, const RenderSettings& settings, SurfaceHit& surface) {
-    std::vector<FieldGaussian> field;
-    const GaussianSegment segment = Marcher(scene, settings, field).march(ray, false);
+    const GaussianSegment segment = Marcher(scene, settings).march(ray, false);
     surface = segment.surface;
     return segment.transmittance < settings.transmittance_min ? 0.0f : segment.transmittance;
 }

@@ -24,6 +24,7 @@ struct FieldGaussian {
     double depth;  // its optical depth over the last step (0 where the step misses its bound)
     Vec3 color;
     uint32_t instance, index;
+    uint32_t tag;  // the observer's, set when the march first steps through it
 
     double clamp(double t) const { return std::min(std::max(t, enter), exit); }
     double erf_at(double t) const { return std::erf(rate * (clamp(t) - peak)); }
@@ -40,14 +41,15 @@ struct MarchStep {
     Vec3 radiance;           // the ray's radiance after it (C up to and including this step)
 };
 
-// Watches a march slab by slab and step by step (the backward replay).
+// Watches a march step by step (the backward replay).
 class MarchObserver {
 public:
     virtual ~MarchObserver() = default;
-    // The slab's Gaussians, gathered, before its first step (a Gaussian met by several slabs is in each).
-    virtual void begin_slab(const std::vector<FieldGaussian>& field) = 0;
-    // After each step, with each Gaussian's depth over it in the field.
-    virtual void step(const std::vector<FieldGaussian>& field, const MarchStep& step) = 0;
+    // A Gaussian the march meets, before its first step (once per Gaussian and ray): the observer may tag it.
+    virtual void entered(FieldGaussian& gaussian) = 0;
+    // After each step, with each Gaussian's depth over it: the `count` Gaussians from `field` are every one whose
+    // bound the step may cross (those with depth 0 have none over it).
+    virtual void step(const FieldGaussian* field, size_t count, const MarchStep& step) = 0;
 };
 
 // Marches one camera ray through the density field up to its first surface, telling `observer` (if any) each

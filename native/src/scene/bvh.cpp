@@ -100,8 +100,12 @@ inline bool bound_entry(const Particle& p, const CloudGeometry& geometry, float 
     const double slack = double(bound_radius_squared(p.opacity, geometry.alpha_min, geometry.bound_scale)) - profile.d2;
     if (!(slack >= 0)) return false;
     const double half = std::sqrt(slack / profile.dd);
-    if (!(profile.peak - half < tfar && profile.peak + half > tnear)) return false;
-    t_enter = float(std::max(profile.peak - half, double(tnear)));
+    const double enter = profile.peak - half;
+    if (!(enter < tfar && profile.peak + half > tnear)) return false;
+    // tnear exactly where the bound was entered before tnear, strictly after it otherwise (even where the entry
+    // rounds to tnear): a gather that starts where the previous one ended tells the Gaussians it already had.
+    t_enter = enter < double(tnear) ? tnear
+                                    : std::max(float(enter), std::nextafter(tnear, std::numeric_limits<float>::infinity()));
     return true;
 }
 

@@ -59,8 +59,9 @@ enum class GaussianQuery {
     // Each Gaussian with its peak in (after, tfar) and alpha >= alpha_min, at its peak (the particle methods).
     peak,
     // Each Gaussian whose bounding ellipsoid (the one its box is built around) the interval (tnear, tfar)
-    // crosses, at the t where the ray enters it (at least tnear), alpha its opacity clamped to alpha_max; `after`
-    // is not used. A collector that pulls the far end in to the t it is given makes this a closest-entry query.
+    // crosses, at the t where the ray enters it (tnear if it entered before tnear, else strictly after tnear: a
+    // traversal that starts where the previous one ended knows which Gaussians that one already reported), alpha
+    // its opacity clamped to alpha_max; `after` is not used. A collector that pulls the far end in to the t it is given makes this a closest-entry query.
     overlap,
 };
 

@@ -15,7 +15,7 @@
 // D²(t) = |S⁻¹Rᵀ(o + t d − μ)|² is quadratic in t. So per Gaussian and ray three sums of dL/dτ against the step
 // integrals of exp(−rate² z²) z^n (z = t − peak, n = 0, 1, 2; closed forms in erf and exp) carry everything the
 // geometry needs (DistanceMoments: the chain rule the kbuffer pass uses too), and n = 0 alone the density's. They
-// add up over the slabs that gather the Gaussian, so the chain rule runs once per Gaussian and ray.
+// add up over the steps through the Gaussian, so the chain rule runs once per Gaussian and ray.
 #include <cmath>
 #include <vector>
 
@@ -33,10 +33,10 @@ double radiance_weight_slope(double x) {
     return (std::exp(-x) + std::expm1(-x) / x) / x;
 }
 
-// What one Gaussian collects along a ray, over its steps in every slab that gathered it: sums of dL/dτ against
+// What one Gaussian collects along a ray, over its steps: sums of dL/dτ against
 // ∫ exp(−rate² z²) z^n, n = 0, 1, 2, and its compositing weight Σ T f τ (the radiance its colour was scaled by).
 struct RaySums {
-    FieldGaussian gaussian;  // as the march gathered it: the same in every slab
+    FieldGaussian gaussian;  // as the march gathered it
     double moment[3] = {0, 0, 0};
     double weight = 0;
     double z_end = NAN, g_end = 0;  // the last step's end, z and exp(−rate² z²): the next step's start
@@ -48,8 +48,7 @@ class VolumeBackward final : public MarchObserver {
 public:
     VolumeBackward(const Scene& scene, const TrainableCloud& cloud, const RenderSettings& settings, float* gradients)
         : scene_(scene), cloud_(cloud), settings_(settings), gradients_(gradients),
-          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)),
-          sums_of_(cloud.count, 0) {}
+          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)) {}
 
     void differentiate(const Ray& ray, const float* rgba, const float* d_rgba) {
         ray_ = &ray;
@@ -57,28 +56,27 @@ public:
         d_rgba_ = d_rgba;
         frame_ = ObjectFrame{};
         march_volume(scene_, ray, settings_, this);
-        for (const RaySums& sum : sums_) {
+        for (const RaySums& sum : sums_)
             if (sum.weight > 0) accumulate(sum);
-            sums_of_[sum.gaussian.index] = 0;
-        }
         sums_.clear();
     }
 
-    void begin_slab(const std::vector<FieldGaussian>& field) override {
-        slab_.resize(field.size());
-        for (size_t l = 0; l < field.size(); ++l) slab_[l] = sums_for(field[l]);
+    // The march meets each Gaussian (each instance of it) once per ray: its sums are tagged on it.
+    void entered(FieldGaussian& g) override {
+        g.tag = uint32_t(sums_.size());
+        sums_.push_back(RaySums{g});
     }
 
-    void step(const std::vector<FieldGaussian>& field, const MarchStep& s) override {
+    void step(const FieldGaussian* field, size_t count, const MarchStep& s) override {
         // dL/dτ_ls less its colour's own term: the same for every Gaussian of the step.
         const double slope = s.transmittance * radiance_weight_slope(s.optical_depth);
         double shared = d_rgba_[3] * (1.0 - double(rgba_[3]));
         for (int c = 0; c < 3; ++c)
             shared += d_rgba_[c] * (slope * double(s.colored[c]) - (double(rgba_[c]) - double(s.radiance[c])));
-        for (size_t l = 0; l < field.size(); ++l) {
+        for (size_t l = 0; l < count; ++l) {
             const FieldGaussian& g = field[l];
             if (!(g.depth > 0)) continue;
-            RaySums& sum = sums_[slab_[l]];
+            RaySums& sum = sums_[g.tag];
             double d_depth = shared;
             for (int c = 0; c < 3; ++c) d_depth += s.radiance_weight * d_rgba_[c] * double(g.color[c]);
             // ∫ z^n exp(−r² z²) dz over [a, b]: n = 0 from the forward's own erf difference; n = 1 and n = 2
@@ -99,15 +97,6 @@ public:
     }
 
 private:
-    // The ray's sums of a gathered Gaussian (its own sums where another instance of it is on the same ray).
-    uint32_t sums_for(const FieldGaussian& g) {
-        uint32_t& slot = sums_of_[g.index];
-        if (slot != 0 && sums_[slot - 1].gaussian.instance == g.instance) return slot - 1;
-        sums_.push_back(RaySums{g});
-        if (slot == 0) slot = uint32_t(sums_.size());
-        return uint32_t(sums_.size() - 1);
-    }
-
     void accumulate(const RaySums& sum) {
         const FieldGaussian& g = sum.gaussian;
         frame_.enter(scene_, *ray_, g.instance, cloud_.sh_degree);
@@ -142,9 +131,7 @@ private:
     const float* rgba_ = nullptr;
     const float* d_rgba_ = nullptr;
     ObjectFrame frame_;
-    std::vector<RaySums> sums_;       // the ray's Gaussians so far
-    std::vector<uint32_t> sums_of_;   // per Gaussian: 1 + its position in sums_, 0 if the ray has not met it
-    std::vector<uint32_t> slab_;      // per Gaussian of the slab being marched: its position in sums_
+    std::vector<RaySums> sums_;  // the ray's Gaussians so far, in the order the march entered them
 };
 
 }  // namespace
