@@ -148,11 +148,16 @@ public:
             if (skip) growth = std::min(2 * growth, kMaxSlabGrowth);
             const float slab_begin = float(t);
             const float slab_end = float(std::min(double(t_end), std::max(t + slab_length, double(std::nextafter(slab_begin, t_end)))));
+            const bool contiguous = slab_begin == gathered_to;
+            if (!contiguous) {  // the traversal will report every Gaussian it crosses again
+                field_.clear();
+                waiting_.clear();
+            }
             drop_exited(t);
-            waiting_.erase(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(next_waiting));
+            waiting_.erase(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(std::min(next_waiting, waiting_.size())));
             next_waiting = 0;
             const size_t waited = waiting_.size();
-            gather.start(slab_begin, slab_begin == gathered_to);
+            gather.start(slab_begin, contiguous);
             const SurfaceHit surface = trace(ray, slab_begin, slab_end, gather);
             gathered_to = slab_end;
             if (waiting_.size() > waited) {
