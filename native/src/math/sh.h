@@ -38,13 +38,18 @@ inline void sh_basis(int degree, Vec3 d, float* basis) {
 }
 
 // Colour max(0, 0.5 + sum_k c_k Y_k(d)) of coefficients laid out (K, 3).
-inline Vec3 sh_color(int degree, const float* coefficients, Vec3 d) {
-    float basis[16];
-    sh_basis(degree, d, basis);
+// The same colour from the basis of its direction (sh_basis), for many Gaussians seen along one direction.
+inline Vec3 sh_color_from_basis(int degree, const float* coefficients, const float* basis) {
     const int count = (degree + 1) * (degree + 1);
     Vec3 c(0.5f, 0.5f, 0.5f);
     for (int k = 0; k < count; ++k) c += Vec3(coefficients + 3 * k) * basis[k];
     return max(c, 0.0f);
+}
+
+inline Vec3 sh_color(int degree, const float* coefficients, Vec3 d) {
+    float basis[16];
+    sh_basis(degree, d, basis);
+    return sh_color_from_basis(degree, coefficients, basis);
 }
 
 }  // namespace splatray

@@ -28,26 +28,24 @@ public:
         const Instance& instance = scene_.instance(instance_id);
         const GaussianSet& cloud = scene_.cloud(instance.prototype);
         const float lighting = instance.light_factors.empty() ? 1.0f : instance.light_factors[index];
-        return sh_color(cloud.sh_degree(), cloud.sh(index), view_direction(instance_id, index, instance, cloud)) *
-               lighting;
+        if (settings_.sh_view == ShView::center)
+            return sh_color(cloud.sh_degree(), cloud.sh(index),
+                            normalize(cloud.particle(index).mean - instance.world_to_object.point(ray_.origin))) *
+                   lighting;
+        // The ray's direction in the instance's object space: its SH basis once per ray and instance.
+        if (instance_id != cached_instance_) {
+            cached_instance_ = instance_id;
+            sh_basis(cloud.sh_degree(), normalize(instance.world_to_object.vector(ray_.direction)), cached_basis_);
+        }
+        return sh_color_from_basis(cloud.sh_degree(), cloud.sh(index), cached_basis_) * lighting;
     }
 
 private:
-    Vec3 view_direction(uint32_t instance_id, uint32_t index, const Instance& instance, const GaussianSet& cloud) {
-        if (settings_.sh_view == ShView::center)
-            return normalize(cloud.particle(index).mean - instance.world_to_object.point(ray_.origin));
-        if (instance_id != cached_instance_) {
-            cached_instance_ = instance_id;
-            cached_direction_ = normalize(instance.world_to_object.vector(ray_.direction));
-        }
-        return cached_direction_;
-    }
-
     const Scene& scene_;
     const Ray& ray_;
     const RenderSettings& settings_;
     uint32_t cached_instance_ = kInvalidId;
-    Vec3 cached_direction_;
+    float cached_basis_[16];
 };
 
 class Compositor {

@@ -42,13 +42,33 @@ struct RaySums {
     double z_end = NAN, g_end = 0;  // the last step's end, z and exp(−rate² z²): the next step's start
 };
 
-// Replays rays of one tile and adds their gradients into a block's buffer. The chain rule to the parameters
-// runs once per Gaussian and ray, when the ray's march is over.
+// Replays rays of one tile and adds their gradients into a block's buffer. The colour's chain rule runs once per
+// Gaussian and ray, when the ray's march is over; the geometry's and density's once per Gaussian and tile.
 class VolumeBackward final : public MarchObserver {
 public:
     VolumeBackward(const Scene& scene, const TrainableCloud& cloud, const RenderSettings& settings, float* gradients)
         : scene_(scene), cloud_(cloud), settings_(settings), gradients_(gradients),
-          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)) {}
+          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)),
+          tile_slot_(cloud.count, 0) {}
+
+    // The chain rule from the tile's sums to the parameters, once per Gaussian and tile (the sums are linear in
+    // what each ray adds: DistanceMoments in the cloud's object space, and dL/d ln σ).
+    void finish_tile() {
+        for (const TileSums& sums : tile_sums_) {
+            tile_slot_[sums.index] = 0;
+            float* slot = gradients_ + size_t(sums.index) * size_t(stride_);
+            // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
+            // o = sigmoid(logit): d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the
+            // opacity is clamped.
+            const ActivatedGaussian gaussian(cloud_, sums.index);
+            if (gaussian.opacity < kDensityOpacityMax)
+                slot[GradientSlot::opacity] +=
+                    float(sums.d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
+            for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-sums.d_log_density / 3);
+            accumulate_distance_gradient(gaussian, sums.moments, slot);
+        }
+        tile_sums_.clear();
+    }
 
     void differentiate(const Ray& ray, const float* rgba, const float* d_rgba) {
         ray_ = &ray;
@@ -105,21 +125,23 @@ private:
         const double d_color[3] = {d_rgba_[0] * sum.weight, d_rgba_[1] * sum.weight, d_rgba_[2] * sum.weight};
         accumulate_color_gradient(frame_.basis, sh_count_, g.color, d_color, slot);
 
-        // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)), o = sigmoid(logit):
-        // d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the opacity is clamped.
-        const ActivatedGaussian gaussian(cloud_, g.index);
-        const double d_log_density = g.density * sum.moment[0];  // Σ dL/dτ · τ
-        if (gaussian.opacity < kDensityOpacityMax)
-            slot[GradientSlot::opacity] += float(d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
-        for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-d_log_density / 3);
-
-        // The integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
-        // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d.
-        DistanceMoments moments;
-        moments.add_line(gaussian.offset(frame_.origin, frame_.direction, g.peak), make_vec3d(frame_.direction),
-                         -0.5 * g.density * sum.moment[0], -0.5 * g.density * sum.moment[1],
-                         -0.5 * g.density * sum.moment[2]);
-        accumulate_distance_gradient(gaussian, moments, slot);
+        // dL/d ln σ = Σ dL/dτ · τ; the integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
+        // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d from the mean. Both add up over
+        // the tile's rays (finish_tile).
+        uint32_t& n = tile_slot_[g.index];
+        if (n == 0) {
+            tile_sums_.push_back(TileSums{});
+            tile_sums_.back().index = g.index;
+            n = uint32_t(tile_sums_.size());
+        }
+        TileSums& sums = tile_sums_[n - 1];
+        sums.d_log_density += g.density * sum.moment[0];
+        const float* mean = cloud_.means + 3 * size_t(g.index);
+        Vec3d base;
+        for (int k = 0; k < 3; ++k)
+            base[k] = double(frame_.origin[k]) - double(mean[k]) + g.peak * double(frame_.direction[k]);
+        sums.moments.add_line(base, make_vec3d(frame_.direction), -0.5 * g.density * sum.moment[0],
+                              -0.5 * g.density * sum.moment[1], -0.5 * g.density * sum.moment[2]);
     }
 
     const Scene& scene_;
@@ -132,6 +154,14 @@ private:
     const float* d_rgba_ = nullptr;
     ObjectFrame frame_;
     std::vector<RaySums> sums_;  // the ray's Gaussians so far, in the order the march entered them
+    // What the tile's rays add up per Gaussian for its geometry and density.
+    struct TileSums {
+        DistanceMoments moments;
+        double d_log_density = 0;
+        uint32_t index = 0;
+    };
+    std::vector<uint32_t> tile_slot_;  // per Gaussian: 1 + its position in tile_sums_, 0 if the tile has none
+    std::vector<TileSums> tile_sums_;
 };
 
 }  // namespace
@@ -147,6 +177,7 @@ void backward_volume(const Scene& scene, const TrainableCloud& cloud, const Came
                 if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
                 backward.differentiate(pixel_ray(camera, x, y), pixels.rgba + 4 * pixel, d_rgba);
             }
+        backward.finish_tile();
     }, out);
 }
 
