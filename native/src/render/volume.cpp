@@ -124,7 +124,14 @@ bool clip_to_box(const Ray& ray, const Box& box, float& t0, float& t1) {
 // march has passed their exit: a step evaluates only the Gaussians whose bound it may cross.
 class Marcher {
 public:
-    Marcher(const Scene& scene, const RenderSettings& settings) : scene_(scene), settings_(settings),
+    // The field's buffers, kept between rays.
+    struct Buffers {
+        std::vector<FieldGaussian> field;    // entered, not yet passed, in the order they were entered
+        std::vector<FieldGaussian> waiting;  // gathered, not yet entered, sorted by entry
+    };
+
+    Marcher(const Scene& scene, const RenderSettings& settings, Buffers& buffers)
+        : scene_(scene), settings_(settings), field_(buffers.field), waiting_(buffers.waiting),
           response_(settings.alpha_min, settings.alpha_max) {}
 
     // `observer` (the backward replay) is told every step; it needs emission.
@@ -296,8 +303,8 @@ private:
 
     const Scene& scene_;
     const RenderSettings& settings_;
-    std::vector<FieldGaussian> field_;    // entered, not yet passed, in the order they were entered
-    std::vector<FieldGaussian> waiting_;  // gathered, not yet entered, sorted by entry
+    std::vector<FieldGaussian>& field_;
+    std::vector<FieldGaussian>& waiting_;
     GaussianResponse response_;
     uint32_t traversals_ = 0;
 };
@@ -306,17 +313,20 @@ private:
 
 GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
                              MarchObserver* observer) {
-    return Marcher(scene, settings).march(ray, true, observer);
+    thread_local Marcher::Buffers buffers;  // the backward replays rays one by one: no allocation per ray
+    return Marcher(scene, settings, buffers).march(ray, true, observer);
 }
 
 void trace_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
                   GaussianSegment* segments) {
-    Marcher marcher(scene, settings);
+    Marcher::Buffers buffers;
+    Marcher marcher(scene, settings, buffers);
     for (int i = 0; i < count; ++i) segments[i] = marcher.march(rays[i], true);
 }
 
 float volume_transmittance(const Scene& scene, const Ray& ray, const RenderSettings& settings, SurfaceHit& surface) {
-    const GaussianSegment segment = Marcher(scene, settings).march(ray, false);
+    thread_local Marcher::Buffers buffers;  // one shadow ray at a time per thread
+    const GaussianSegment segment = Marcher(scene, settings, buffers).march(ray, false);
     surface = segment.surface;
     return segment.transmittance < settings.transmittance_min ? 0.0f : segment.transmittance;
 }
