@@ -15,7 +15,7 @@
 // D²(t) = |S⁻¹Rᵀ(o + t d − μ)|² is quadratic in t. So per Gaussian and ray three sums of dL/dτ against the step
 // integrals of exp(−rate² z²) z^n (z = t − peak, n = 0, 1, 2; closed forms in erf and exp) carry everything the
 // geometry needs (DistanceMoments: the chain rule the kbuffer pass uses too), and n = 0 alone the density's. They
-// add up over the slabs that gather the Gaussian, so the chain rule runs once per Gaussian and ray.
+// add up over the steps through the Gaussian, so the chain rule runs once per Gaussian and ray.
 #include <cmath>
 #include <vector>
 
@@ -33,23 +33,42 @@ double radiance_weight_slope(double x) {
     return (std::exp(-x) + std::expm1(-x) / x) / x;
 }
 
-// What one Gaussian collects along a ray, over its steps in every slab that gathered it: sums of dL/dτ against
+// What one Gaussian collects along a ray, over its steps: sums of dL/dτ against
 // ∫ exp(−rate² z²) z^n, n = 0, 1, 2, and its compositing weight Σ T f τ (the radiance its colour was scaled by).
 struct RaySums {
-    FieldGaussian gaussian;  // as the march gathered it: the same in every slab
+    FieldGaussian gaussian;  // as the march gathered it
     double moment[3] = {0, 0, 0};
     double weight = 0;
     double z_end = NAN, g_end = 0;  // the last step's end, z and exp(−rate² z²): the next step's start
 };
 
-// Replays rays of one tile and adds their gradients into a block's buffer. The chain rule to the parameters
-// runs once per Gaussian and ray, when the ray's march is over.
+// Replays rays of one tile and adds their gradients into a block's buffer. The colour's chain rule runs once per
+// Gaussian and ray, when the ray's march is over; the geometry's and density's once per Gaussian and tile.
 class VolumeBackward final : public MarchObserver {
 public:
     VolumeBackward(const Scene& scene, const TrainableCloud& cloud, const RenderSettings& settings, float* gradients)
         : scene_(scene), cloud_(cloud), settings_(settings), gradients_(gradients),
           sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)),
-          sums_of_(cloud.count, 0) {}
+          tile_slot_(cloud.count, 0) {}
+
+    // The chain rule from the tile's sums to the parameters, once per Gaussian and tile (the sums are linear in
+    // what each ray adds: DistanceMoments in the cloud's object space, and dL/d ln σ).
+    void finish_tile() {
+        for (const TileSums& sums : tile_sums_) {
+            tile_slot_[sums.index] = 0;
+            float* slot = gradients_ + size_t(sums.index) * size_t(stride_);
+            // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
+            // o = sigmoid(logit): d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the
+            // opacity is clamped.
+            const ActivatedGaussian gaussian(cloud_, sums.index);
+            if (gaussian.opacity < kDensityOpacityMax)
+                slot[GradientSlot::opacity] +=
+                    float(sums.d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
+            for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-sums.d_log_density / 3);
+            accumulate_distance_gradient(gaussian, sums.moments, slot);
+        }
+        tile_sums_.clear();
+    }
 
     void differentiate(const Ray& ray, const float* rgba, const float* d_rgba) {
         ray_ = &ray;
@@ -57,28 +76,27 @@ public:
         d_rgba_ = d_rgba;
         frame_ = ObjectFrame{};
         march_volume(scene_, ray, settings_, this);
-        for (const RaySums& sum : sums_) {
+        for (const RaySums& sum : sums_)
             if (sum.weight > 0) accumulate(sum);
-            sums_of_[sum.gaussian.index] = 0;
-        }
         sums_.clear();
     }
 
-    void begin_slab(const std::vector<FieldGaussian>& field) override {
-        slab_.resize(field.size());
-        for (size_t l = 0; l < field.size(); ++l) slab_[l] = sums_for(field[l]);
+    // The march meets each Gaussian (each instance of it) once per ray: its sums are tagged on it.
+    void entered(FieldGaussian& g) override {
+        g.tag = uint32_t(sums_.size());
+        sums_.push_back(RaySums{g});
     }
 
-    void step(const std::vector<FieldGaussian>& field, const MarchStep& s) override {
+    void step(const FieldGaussian* field, size_t count, const MarchStep& s) override {
         // dL/dτ_ls less its colour's own term: the same for every Gaussian of the step.
         const double slope = s.transmittance * radiance_weight_slope(s.optical_depth);
         double shared = d_rgba_[3] * (1.0 - double(rgba_[3]));
         for (int c = 0; c < 3; ++c)
             shared += d_rgba_[c] * (slope * double(s.colored[c]) - (double(rgba_[c]) - double(s.radiance[c])));
-        for (size_t l = 0; l < field.size(); ++l) {
+        for (size_t l = 0; l < count; ++l) {
             const FieldGaussian& g = field[l];
             if (!(g.depth > 0)) continue;
-            RaySums& sum = sums_[slab_[l]];
+            RaySums& sum = sums_[g.tag];
             double d_depth = shared;
             for (int c = 0; c < 3; ++c) d_depth += s.radiance_weight * d_rgba_[c] * double(g.color[c]);
             // ∫ z^n exp(−r² z²) dz over [a, b]: n = 0 from the forward's own erf difference; n = 1 and n = 2
@@ -99,15 +117,6 @@ public:
     }
 
 private:
-    // The ray's sums of a gathered Gaussian (its own sums where another instance of it is on the same ray).
-    uint32_t sums_for(const FieldGaussian& g) {
-        uint32_t& slot = sums_of_[g.index];
-        if (slot != 0 && sums_[slot - 1].gaussian.instance == g.instance) return slot - 1;
-        sums_.push_back(RaySums{g});
-        if (slot == 0) slot = uint32_t(sums_.size());
-        return uint32_t(sums_.size() - 1);
-    }
-
     void accumulate(const RaySums& sum) {
         const FieldGaussian& g = sum.gaussian;
         frame_.enter(scene_, *ray_, g.instance, cloud_.sh_degree);
@@ -116,21 +125,23 @@ private:
         const double d_color[3] = {d_rgba_[0] * sum.weight, d_rgba_[1] * sum.weight, d_rgba_[2] * sum.weight};
         accumulate_color_gradient(frame_.basis, sh_count_, g.color, d_color, slot);
 
-        // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)), o = sigmoid(logit):
-        // d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the opacity is clamped.
-        const ActivatedGaussian gaussian(cloud_, g.index);
-        const double d_log_density = g.density * sum.moment[0];  // Σ dL/dτ · τ
-        if (gaussian.opacity < kDensityOpacityMax)
-            slot[GradientSlot::opacity] += float(d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
-        for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-d_log_density / 3);
-
-        // The integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
-        // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d.
-        DistanceMoments moments;
-        moments.add_line(gaussian.offset(frame_.origin, frame_.direction, g.peak), make_vec3d(frame_.direction),
-                         -0.5 * g.density * sum.moment[0], -0.5 * g.density * sum.moment[1],
-                         -0.5 * g.density * sum.moment[2]);
-        accumulate_distance_gradient(gaussian, moments, slot);
+        // dL/d ln σ = Σ dL/dτ · τ; the integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
+        // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d from the mean. Both add up over
+        // the tile's rays (finish_tile).
+        uint32_t& n = tile_slot_[g.index];
+        if (n == 0) {
+            tile_sums_.push_back(TileSums{});
+            tile_sums_.back().index = g.index;
+            n = uint32_t(tile_sums_.size());
+        }
+        TileSums& sums = tile_sums_[n - 1];
+        sums.d_log_density += g.density * sum.moment[0];
+        const float* mean = cloud_.means + 3 * size_t(g.index);
+        Vec3d base;
+        for (int k = 0; k < 3; ++k)
+            base[k] = double(frame_.origin[k]) - double(mean[k]) + g.peak * double(frame_.direction[k]);
+        sums.moments.add_line(base, make_vec3d(frame_.direction), -0.5 * g.density * sum.moment[0],
+                              -0.5 * g.density * sum.moment[1], -0.5 * g.density * sum.moment[2]);
     }
 
     const Scene& scene_;
@@ -142,9 +153,15 @@ private:
     const float* rgba_ = nullptr;
     const float* d_rgba_ = nullptr;
     ObjectFrame frame_;
-    std::vector<RaySums> sums_;       // the ray's Gaussians so far
-    std::vector<uint32_t> sums_of_;   // per Gaussian: 1 + its position in sums_, 0 if the ray has not met it
-    std::vector<uint32_t> slab_;      // per Gaussian of the slab being marched: its position in sums_
+    std::vector<RaySums> sums_;  // the ray's Gaussians so far, in the order the march entered them
+    // What the tile's rays add up per Gaussian for its geometry and density.
+    struct TileSums {
+        DistanceMoments moments;
+        double d_log_density = 0;
+        uint32_t index = 0;
+    };
+    std::vector<uint32_t> tile_slot_;  // per Gaussian: 1 + its position in tile_sums_, 0 if the tile has none
+    std::vector<TileSums> tile_sums_;
 };
 
 }  // namespace
@@ -160,6 +177,7 @@ void backward_volume(const Scene& scene, const TrainableCloud& cloud, const Came
                 if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
                 backward.differentiate(pixel_ray(camera, x, y), pixels.rgba + 4 * pixel, d_rgba);
             }
+        backward.finish_tile();
     }, out);
 }
 
