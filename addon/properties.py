@@ -138,9 +138,11 @@ class SplatrayOptimizeSettings(bpy.types.PropertyGroup):
 CLASSES = (SplatrayRenderSettings, SplatrayViewLayerSettings, SplatrayMeshSettings, SplatrayOptimizeSettings)
 
 
+register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+
+
 def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
+    register_classes()
     bpy.types.Scene.splatray = PointerProperty(type=SplatrayRenderSettings)
     bpy.types.ViewLayer.splatray = PointerProperty(type=SplatrayViewLayerSettings)
     bpy.types.Mesh.splatray = PointerProperty(type=SplatrayMeshSettings)
@@ -152,5 +154,4 @@ def unregister() -> None:
     del bpy.types.Mesh.splatray
     del bpy.types.ViewLayer.splatray
     del bpy.types.Scene.splatray
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+    unregister_classes()

@@ -178,11 +178,4 @@ CLASSES = (SPLATRAY_PT_render, SPLATRAY_PT_light_paths, SPLATRAY_PT_render_advan
            SPLATRAY_PT_gaussians, SPLATRAY_PT_optimize)
 
 
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

@@ -139,11 +139,4 @@ class SPLATRAY_OT_apply_transform(_GaussianEdit, bpy.types.Operator):
 CLASSES = (SPLATRAY_OT_crop, SPLATRAY_OT_prune, SPLATRAY_OT_apply_transform)
 
 
-def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister() -> None:
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

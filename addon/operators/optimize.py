@@ -380,9 +380,11 @@ class SPLATRAY_OT_optimize_cancel(bpy.types.Operator):
 CLASSES = (SPLATRAY_OT_optimize, SPLATRAY_OT_optimize_cancel)
 
 
+register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+
+
 def register() -> None:
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
+    register_classes()
 
 
 def unregister() -> None:
@@ -395,5 +397,4 @@ def unregister() -> None:
             JOB.process.kill()
             JOB._killed = True
             JOB.wait(timeout=5)
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+    unregister_classes()
