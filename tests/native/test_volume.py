@@ -159,10 +159,13 @@ def counts(img):
 
 @pytest.mark.parametrize("name", ["random_sh1", "seal_crop"])
 def test_empty_space_skipping_saves_work_at_equal_accuracy(name):
+    """Both meet the accuracy floor and agree to 65 dB (an RMS difference under 6e-4): skipping takes other
+    steps, and far fewer of them, to the same image."""
     ref = reference(name)
     on, off = volume(name), volume(name, volume_skip_empty=False)
     db_on, db_off = psnr(on.rgba, ref.rgba), psnr(off.rgba, ref.rgba)
-    assert db_on >= VOLUME_DB and db_off >= VOLUME_DB and abs(db_on - db_off) < 3
+    assert db_on >= VOLUME_DB and db_off >= VOLUME_DB
+    assert psnr(on.rgba, off.rgba) >= 65, (db_on, db_off)
     (samples_on, traversals_on), (samples_off, traversals_off) = counts(on), counts(off)
     assert samples_on < 0.6 * samples_off, (samples_on, samples_off)
     assert traversals_on < 0.75 * traversals_off, (traversals_on, traversals_off)

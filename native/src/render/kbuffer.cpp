@@ -22,8 +22,6 @@ namespace {
 // nothing beyond matters. That needs a front-to-back scan; a running product over every hit added (never above
 // the product over the hits kept) says when a scan can find something, and once a cut is found it stands.
 // As a function object, so that the sorts and selections inline it.
-// The guess is where the last packet ended, a little farther: its neighbours' ends differ by a little.
-constexpr float kHorizonMargin = 1.02f;
 
 struct Precedes {
     bool operator()(const GaussianHit& a, const GaussianHit& b) const { return precedes(a, b); }
@@ -187,7 +185,7 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
             }
         }
     }
-    if (horizon) horizon->t = packet_end * kHorizonMargin;
+    if (horizon) horizon->t = packet_end * Horizon::kMargin;
 }
 
 void trace_kbuffer(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,

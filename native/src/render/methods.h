@@ -20,7 +20,10 @@ public:
 // Where the previous packet of neighbouring camera rays ended (saturated or met a surface). The k-buffer's
 // first pass for the next packet stops there, so that what lies behind an opaque surface is never traversed;
 // a ray still unsaturated there goes on with another pass, so the guess changes the speed, never the image.
+// The volume march's first slab likewise reaches where the previous ray ended.
 struct Horizon {
+    // The guess is where the last packet (or ray) ended, a little farther: neighbours' ends differ by a little.
+    static constexpr float kMargin = 1.02f;
     float t = std::numeric_limits<float>::infinity();
 };
 
@@ -39,20 +42,20 @@ void trace_exact(const Scene& scene, const Ray* rays, int count, const RenderSet
 void trace_stochastic(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
                       GaussianSegment* segments);
 void trace_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
-                  GaussianSegment* segments);
+                  GaussianSegment* segments, Horizon* horizon = nullptr);
 
 // Transmittance in [0,1] through the volume method's density field up to the ray's first surface (returned in
 // `surface`, invalid if none); 0 once it falls under transmittance_min.
 float volume_transmittance(const Scene& scene, const Ray& ray, const RenderSettings& settings, SurfaceHit& surface);
 
-// `horizon` (for packets of camera rays, kept per image tile) speeds up the k-buffer; the others need none.
+// `horizon` (for packets of camera rays, kept per image tile) speeds up the k-buffer and the volume march.
 inline void trace_gaussians(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
                             GaussianSegment* segments, Horizon* horizon = nullptr) {
     switch (settings.method) {
         case Method::exact: return trace_exact(scene, rays, count, settings, segments);
         case Method::kbuffer: return trace_kbuffer(scene, rays, count, settings, segments, horizon);
         case Method::stochastic: return trace_stochastic(scene, rays, count, settings, segments);
-        case Method::volume: return trace_volume(scene, rays, count, settings, segments);
+        case Method::volume: return trace_volume(scene, rays, count, settings, segments, horizon);
     }
 }
 

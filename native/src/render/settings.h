@@ -31,7 +31,8 @@ struct RenderSettings {
     // The volume method (docs/rendering_model.md): density = density_scale * the Gaussians' peak densities; the
     // step at distance t (metres) with transmittance T is min(max(t / volume_beta, volume_step_min) * T^(-1/3),
     // volume_step_max) (RayGaussX), or volume_step_min everywhere without volume_adaptive_step; each slab spans
-    // volume_slab_steps steps; volume_skip_empty jumps over empty space with a closest-hit query.
+    // volume_slab_steps steps (the first one reaches the tile's horizon, later ones grow, with skipping on);
+    // volume_skip_empty jumps over empty space (with a closest-entry query where nothing gathered lies ahead).
     float density_scale = 1.0f;
     float volume_step_min = 0.002f;
     float volume_step_max = 0.2f;

@@ -1,19 +1,23 @@
 // Volume method (RayGaussX-style): the Gaussians as one density field, sigma(x) = sum_l sigma_l G_l(x), whose
 // radiance is the density-weighted mix of their colours, integrated by emission-absorption along the ray.
 //
-// The ray is marched in slabs. An overlap traversal gathers the Gaussians whose bound crosses the slab and that
+// The ray is gathered in slabs. An overlap traversal gathers the Gaussians whose bound crosses the slab and that
 // earlier slabs did not gather (each Gaussian is gathered once per ray and kept until the march passes its exit);
 // a step then evaluates only the Gaussians it may cross. Within a step each Gaussian's optical depth is exact (an
-// erf difference), composited as emission-absorption with constant properties. Slabs double in length while they
-// find Gaussians. Empty space is skipped: a slab that gathers nothing is followed by a closest-entry traversal
-// that jumps to the next Gaussian (or ends the ray), and inside a slab the march jumps over the gaps between its
-// Gaussians' bounds. The step grows with distance and as the transmittance falls (RayGaussX's adaptive step).
+// erf difference), composited as emission-absorption with constant properties. A packet's first slabs are
+// gathered together and reach where the previous packet of the tile ended (its Horizon); later slabs double in
+// length while they find Gaussians. Where the slabs lie changes the speed, never the steps. Empty space is
+// skipped: the march jumps over the gaps between the Gaussians' bounds, and where nothing gathered lies ahead
+// after a slab that found nothing, a closest-entry traversal jumps to the next Gaussian (or ends the ray). The
+// step grows with distance and as the transmittance falls (RayGaussX's adaptive step).
 // The backward pass (train/backward_volume.cpp) replays this very march through march_volume (render/volume.h).
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <vector>
 
+#include "math/simd.h"
 #include "render/methods.h"
 #include "render/volume.h"
 
@@ -118,215 +122,311 @@ bool clip_to_box(const Ray& ray, const Box& box, float& t0, float& t1) {
 // Marches one ray through the field up to its first surface. Without emission only the transmittance is kept
 // (shadow rays), and the march stops at the first surface.
 //
+// The steps depend on the ray, the field and the transmittance alone, never on how the Gaussians were gathered:
+// a step is evaluated once the gather covers it, with every Gaussian whose bound it may cross. So the gather's
+// slabs (and the horizon's guess of where the ray ends) change the speed, never the image, and a replay with
+// other slabs (the backward's) marches the very same steps.
+//
 // Each Gaussian is gathered once per ray: a slab's traversal starts where the previous one ended and skips the
-// Gaussians that one reported (GaussianQuery::overlap tells them), which are carried over. The gathered
-// Gaussians wait, sorted by where the ray enters them, until a step reaches them, and leave the field once the
-// march has passed their exit: a step evaluates only the Gaussians whose bound it may cross.
+// Gaussians that one reported (GaussianQuery::overlap tells them). The gathered Gaussians wait, sorted by where
+// the ray enters them, until a step reaches them, and leave the field once the march has passed their exit.
 class Marcher {
 public:
+    // A gathered Gaussian not entered yet: where the ray enters it, and ties broken by ids, so that the field's
+    // order (and with it every sum) is the same however the slabs fell.
+    struct Waiting {
+        double enter;
+        uint32_t instance, index;
+        uint32_t gathered;  // its place in Buffers::gathered
+        struct Before {
+            bool operator()(const Waiting& a, const Waiting& b) const {
+                if (a.enter != b.enter) return a.enter < b.enter;
+                return a.instance != b.instance ? a.instance < b.instance : a.index < b.index;
+            }
+        };
+    };
+
     // The field's buffers, kept between rays.
     struct Buffers {
-        std::vector<FieldGaussian> field;    // entered, not yet passed, in the order they were entered
-        std::vector<FieldGaussian> waiting;  // gathered, not yet entered, sorted by entry
+        std::vector<FieldGaussian> field;     // entered, not yet passed, in the order they were entered
+        std::vector<FieldGaussian> gathered;  // everything the ray's slabs gathered, as they came
+        std::vector<Waiting> waiting;         // those not entered yet, sorted by entry
+        std::vector<double> cdfs;             // a step's erfs, one per Gaussian of the field
     };
 
     Marcher(const Scene& scene, const RenderSettings& settings, Buffers& buffers)
-        : scene_(scene), settings_(settings), field_(buffers.field), waiting_(buffers.waiting),
-          response_(settings.alpha_min, settings.alpha_max) {}
+        : scene_(scene), settings_(settings), field_(buffers.field), gathered_(buffers.gathered),
+          waiting_(buffers.waiting), cdfs_(buffers.cdfs), response_(settings.alpha_min, settings.alpha_max) {}
 
-    // `observer` (the backward replay) is told every step; it needs emission.
-    GaussianSegment march(const Ray& ray, bool emission, MarchObserver* observer = nullptr) {
-        GaussianSegment segment;
+    // Sets up the march of `ray` (kept by reference until run() returns); false if it misses the scene.
+    // `observer` (the backward replay) is told every step; it needs emission. The first slab reaches `guess`.
+    bool begin(const Ray& ray, bool emission, MarchObserver* observer, float guess) {
         float t_begin = ray.tnear, t_end = ray.tfar;
-        if (!clip_to_box(ray, scene_.bvh().bounds(), t_begin, t_end)) return segment;
-        const float length_ = length(ray.direction);
-        const bool skip = settings_.volume_skip_empty;
-        double t = t_begin, transmittance = 1;
-        uint32_t samples = 0;
+        if (!clip_to_box(ray, scene_.bvh().bounds(), t_begin, t_end)) return false;
+        ray_ = &ray;
+        emission_ = emission;
+        observer_ = observer;
+        length_ = length(ray.direction);
+        t_begin_ = t_begin;
+        end_ = t_end;
+        surface_ = SurfaceHit{};
         field_.clear();
+        gathered_.clear();
         waiting_.clear();
-        size_t next_waiting = 0;  // waiting_[next_waiting...] have not been entered yet
-        FieldGather gather(scene_, ray, settings_, waiting_);
-        float gathered_to = -std::numeric_limits<float>::infinity();  // where the last traversal ended
-        double growth = 1;  // the slab's length in units of volume_slab_steps steps
-        while (t < t_end) {
-            // Gather the slab's Gaussians not met yet (and the surface, if there is one inside the slab).
-            const double slab_length = growth * settings_.volume_slab_steps * step(t, transmittance, length_);
-            if (skip) growth = std::min(2 * growth, kMaxSlabGrowth);
-            const float slab_begin = float(t);
-            const float slab_end = float(std::min(double(t_end), std::max(t + slab_length, double(std::nextafter(slab_begin, t_end)))));
-            const bool contiguous = slab_begin == gathered_to;
-            if (!contiguous) {  // the traversal will report every Gaussian it crosses again
-                field_.clear();
-                waiting_.clear();
-            }
-            drop_exited(t);
-            waiting_.erase(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(std::min(next_waiting, waiting_.size())));
-            next_waiting = 0;
-            const size_t waited = waiting_.size();
-            gather.start(slab_begin, contiguous);
-            const SurfaceHit surface = trace(ray, slab_begin, slab_end, gather);
-            gathered_to = slab_end;
-            if (waiting_.size() > waited) {
-                const auto by_entry = [](const FieldGaussian& a, const FieldGaussian& b) {
-                    if (a.enter != b.enter) return a.enter < b.enter;
-                    return a.instance != b.instance ? a.instance < b.instance : a.index < b.index;
-                };
-                std::sort(waiting_.begin() + std::ptrdiff_t(waited), waiting_.end(), by_entry);
-                std::inplace_merge(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(waited), waiting_.end(),
-                                   by_entry);
-            }
-            const bool empty = field_.empty() && waiting_.empty();
-            if (empty && skip) {
-                if (surface.valid()) {
-                    segment.surface = surface;
-                    break;
-                }
-                if (slab_end >= t_end) break;
-                NearestEntry next;
-                const SurfaceHit beyond = trace(ray, slab_end, t_end, next);
-                if (beyond.valid()) {  // nearer than every Gaussian ahead
-                    segment.surface = beyond;
-                    break;
-                }
-                if (!next.found()) break;
-                t = std::max(double(next.t), double(slab_end));
-                growth = 1;
-                continue;
-            }
-            double march_end = surface.valid() ? surface.t : slab_end;
-            if (skip && !empty) {
-                double last = -std::numeric_limits<double>::infinity();
-                for (const FieldGaussian& g : field_) last = std::max(last, g.exit);
-                for (const FieldGaussian& g : waiting_) last = std::max(last, g.exit);
-                march_end = std::min(march_end, last);
-            }
-            bool saturated = false;
-            while (t < march_end && !saturated) {
-                if (skip && field_.empty()) {  // a gap before the next Gaussian: jump to it
-                    if (next_waiting >= waiting_.size()) break;
-                    t = std::max(t, waiting_[next_waiting].enter);
-                    if (!(t < march_end)) break;
-                }
-                double t_next = std::min(march_end, t + step(t, transmittance, length_));
-                if (!(t_next > t)) t_next = std::nextafter(t, std::numeric_limits<double>::infinity());
-                // The Gaussians the step enters join the field.
-                while (next_waiting < waiting_.size() && waiting_[next_waiting].enter < t_next) {
-                    FieldGaussian& g = waiting_[next_waiting++];
-                    if (!(g.exit > t)) continue;
-                    g.cdf = g.erf_at(t);
-                    if (emission) g.color = gather.color(g);
-                    if (observer) observer->entered(g);
-                    field_.push_back(g);
-                }
-                // The step's optical depth x = sum of the Gaussians' exact integrals over it, and their
-                // integral-weighted colour; the Gaussians it has passed leave the field.
-                MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3()};
-                size_t kept = 0;
-                for (size_t i = 0; i < field_.size(); ++i) {
-                    FieldGaussian& g = field_[i];
-                    if (t >= g.exit) continue;
-                    const double cdf = g.erf_at(t_next);
-                    g.depth = g.half_mass * (cdf - g.cdf);
-                    g.cdf = cdf;
-                    s.optical_depth += g.depth;
-                    if (emission) s.colored += g.color * float(g.depth);
-                    if (kept != i) field_[kept] = g;
-                    ++kept;
-                }
-                field_.resize(kept);
-                ++samples;
-                const double mid = 0.5 * (t + t_next), x = s.optical_depth;
-                t = t_next;
-                if (!(x > 0)) continue;
-                const double absorbed = -std::expm1(-x);
-                if (emission) {
-                    // T (1 - e^-x) / x per unit of optical depth, which tends to T as the step empties.
-                    s.radiance_weight = transmittance * (x > 1e-12 ? absorbed / x : 1.0 - 0.5 * x);
-                    segment.radiance += s.colored * float(s.radiance_weight);
-                    segment.depth_sum += float(transmittance * absorbed * mid);
-                }
-                transmittance *= 1 - absorbed;
-                if (observer) {
-                    s.radiance = segment.radiance;
-                    observer->step(field_.data(), field_.size(), s);
-                }
-                saturated = transmittance < settings_.transmittance_min;  // nothing behind is visible
-            }
-            if (saturated) {
-                finish(segment, transmittance, samples);
-                return segment;
-            }
-            if (surface.valid()) {
-                segment.surface = surface;
-                break;
-            }
-            t = std::max(t, double(slab_end));
-        }
-        finish(segment, transmittance, samples);
-        return segment;
+        next_waiting_ = 0;
+        gathered_to_ = t_begin;
+        contiguous_ = false;
+        growth_ = 1;
+        guess_ = guess;
+        traversals_ = 0;
+        gather_.emplace(scene_, ray, settings_, gathered_);
+        return true;
     }
 
-private:
-    // Step along the ray parameter at t, for a ray of direction length `length`.
-    double step(double t, double transmittance, float length) const {
-        double metres = settings_.volume_step_min;
-        if (settings_.volume_adaptive_step) {
-            const double growth = transmittance > 0 ? 1.0 / std::cbrt(transmittance) : HUGE_VAL;
-            metres = std::min(std::max(t * length / settings_.volume_beta, metres) * growth,
-                              double(settings_.volume_step_max));
-        }
-        return metres / length;
+    // The next slab, for the caller to trace with collector() (several rays' first slabs go in one packet) and
+    // hand to close_slab: [where the last one ended, a slab's length on, at least to the guess].
+    Ray open_slab(double transmittance) {
+        const float slab_begin = gathered_to_;
+        const double slab_length = growth_ * settings_.volume_slab_steps * step(slab_begin, transmittance);
+        if (settings_.volume_skip_empty) growth_ = std::min(2 * growth_, kMaxSlabGrowth);
+        const double reach = std::max({slab_begin + slab_length, double(guess_),
+                                       double(std::nextafter(slab_begin, end_))});
+        guess_ = -std::numeric_limits<float>::infinity();  // the first slab only
+        // The Gaussians entered so far leave the queue, so that it holds what is still ahead.
+        waiting_.erase(waiting_.begin(), waiting_.begin() + std::ptrdiff_t(next_waiting_));
+        next_waiting_ = 0;
+        gathered_before_ = gathered_.size();
+        gather_->start(slab_begin, contiguous_);
+        Ray slab = *ray_;
+        slab.tnear = slab_begin;
+        slab.tfar = float(std::min(double(end_), reach));
+        return slab;
     }
+    FieldGather& collector() { return *gather_; }
 
-    SurfaceHit trace(const Ray& ray, float tnear, float tfar, HitCollector& collector) {
-        Ray part = ray;
-        part.tnear = tnear;
-        part.tfar = tfar;
+    // Takes in what the slab's traversal gathered, and the surface it found inside the slab (if any), where the
+    // march then ends.
+    void close_slab(const Ray& slab, const SurfaceHit& surface) {
         ++traversals_;
-        const GaussianHit unused{tnear, 0, kInvalidId, kInvalidId};
-        return scene_.bvh().intersect(part, unused, response_, collector, GaussianQuery::overlap);
+        contiguous_ = true;
+        gathered_to_ = slab.tfar;
+        gathered_any_ = gathered_.size() > gathered_before_;
+        // Sorted as small keys (the Gaussians themselves stay where they were gathered).
+        const size_t waited = waiting_.size();
+        for (size_t i = gathered_before_; i < gathered_.size(); ++i) {
+            const FieldGaussian& g = gathered_[i];
+            waiting_.push_back(Waiting{g.enter, g.instance, g.index, uint32_t(i)});
+        }
+        const auto middle = waiting_.begin() + std::ptrdiff_t(waited);
+        std::sort(middle, waiting_.end(), Waiting::Before());
+        std::inplace_merge(waiting_.begin(), middle, waiting_.end(), Waiting::Before());
+        if (surface.valid()) {
+            surface_ = surface;
+            end_ = surface.t;
+        }
     }
 
-    // Leaves out the Gaussians the march has passed (their bound ends at or before t).
-    void drop_exited(double t) {
-        field_.erase(std::remove_if(field_.begin(), field_.end(), [t](const FieldGaussian& g) { return !(g.exit > t); }),
-                     field_.end());
-    }
-
-    void finish(GaussianSegment& segment, double transmittance, uint32_t samples) {
+    // Marches the ray begun, gathering the slabs it still needs one by one.
+    GaussianSegment run() {
+        GaussianSegment segment;
+        const bool skip = settings_.volume_skip_empty;
+        double t = t_begin_, transmittance = 1;
+        uint32_t samples = 0;
+        bool saturated = false;
+        while (!saturated) {
+            // Over a gap in the field, jump to the next Gaussian (or end at the surface or the scene's edge).
+            if (skip && field_.empty() && !next_entry(t, transmittance)) break;
+            if (!(t < end_)) break;
+            double t_next = std::min(t + step(t, transmittance), double(end_));
+            if (!(t_next > t)) t_next = std::nextafter(t, std::numeric_limits<double>::infinity());
+            while (gathered_to_ < t_next && gathered_to_ < end_ && !surface_.valid()) gather_slab(transmittance);
+            t_next = std::min(t_next, double(end_));  // a surface the gather found
+            // The Gaussians the step enters join the field.
+            while (next_waiting_ < waiting_.size() && waiting_[next_waiting_].enter < t_next) {
+                FieldGaussian& g = gathered_[waiting_[next_waiting_++].gathered];
+                if (!(g.exit > t)) continue;
+                g.cdf = g.erf_at(t);
+                if (emission_) g.color = gather_->color(g);
+                if (observer_) observer_->entered(g);
+                field_.push_back(g);
+            }
+            // The step's optical depth x = sum of the Gaussians' exact integrals over it, and their
+            // integral-weighted colour; the Gaussians it has passed leave the field. The erfs at its end
+            // first, all at once (vectorised).
+            cdfs_.resize(field_.size());
+            for (size_t i = 0; i < field_.size(); ++i)
+                cdfs_[i] = field_[i].rate * (field_[i].clamp(t_next) - field_[i].peak);
+            erf_each(cdfs_.data(), cdfs_.size());
+            MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3()};
+            size_t kept = 0;
+            for (size_t i = 0; i < field_.size(); ++i) {
+                FieldGaussian& g = field_[i];
+                if (t >= g.exit) continue;
+                const double cdf = cdfs_[i];
+                g.depth = g.half_mass * (cdf - g.cdf);
+                g.cdf = cdf;
+                s.optical_depth += g.depth;
+                if (emission_) s.colored += g.color * float(g.depth);
+                if (kept != i) field_[kept] = g;
+                ++kept;
+            }
+            field_.resize(kept);
+            ++samples;
+            const double mid = 0.5 * (t + t_next), x = s.optical_depth;
+            t = t_next;
+            if (!(x > 0)) continue;
+            const double absorbed = -std::expm1(-x);
+            if (emission_) {
+                // T (1 - e^-x) / x per unit of optical depth, which tends to T as the step empties.
+                s.radiance_weight = transmittance * (x > 1e-12 ? absorbed / x : 1.0 - 0.5 * x);
+                segment.radiance += s.colored * float(s.radiance_weight);
+                segment.depth_sum += float(transmittance * absorbed * mid);
+            }
+            transmittance *= 1 - absorbed;
+            if (observer_) {
+                s.radiance = segment.radiance;
+                observer_->step(field_.data(), field_.size(), s);
+            }
+            saturated = transmittance < settings_.transmittance_min;  // nothing behind is visible
+        }
+        if (!saturated) segment.surface = surface_;
+        ended_at_ = saturated ? float(t) : surface_.valid() ? surface_.t : std::numeric_limits<float>::infinity();
         segment.transmittance = float(transmittance);
         segment.composited = samples;
         segment.traversals = traversals_;
-        traversals_ = 0;
+        return segment;
+    }
+
+    // Where the last run ended: saturated, at its surface, or (infinity) out of the scene.
+    float ended_at() const { return ended_at_; }
+
+private:
+    // Step along the ray parameter at t.
+    double step(double t, double transmittance) const {
+        double metres = settings_.volume_step_min;
+        if (settings_.volume_adaptive_step) {
+            const double growth = transmittance > 0 ? 1.0 / std::cbrt(transmittance) : HUGE_VAL;
+            metres = std::min(std::max(t * length_ / settings_.volume_beta, metres) * growth,
+                              double(settings_.volume_step_max));
+        }
+        return metres / length_;
+    }
+
+    void gather_slab(double transmittance) {
+        const Ray slab = open_slab(transmittance);
+        close_slab(slab, trace(slab, *gather_));
+    }
+
+    // With the field empty: moves t on to where the next Gaussian is entered (if after t), gathering further as
+    // needed; false if none is before the ray's end. After a slab that gathered nothing, a closest-entry
+    // traversal finds it (or a surface in front of it) in one go, and the gather starts again from there.
+    bool next_entry(double& t, double transmittance) {
+        while (next_waiting_ == waiting_.size()) {
+            if (surface_.valid() || !(gathered_to_ < end_)) return false;
+            if (contiguous_ && !gathered_any_) {
+                NearestEntry next;
+                Ray rest = *ray_;
+                rest.tnear = gathered_to_;
+                rest.tfar = end_;
+                ++traversals_;
+                const SurfaceHit beyond = trace(rest, next);
+                if (beyond.valid()) {  // nearer than every Gaussian ahead
+                    surface_ = beyond;
+                    end_ = beyond.t;
+                    return false;
+                }
+                if (!next.found()) return false;
+                t = std::max(t, double(next.t));
+                gathered_.clear();
+                waiting_.clear();
+                next_waiting_ = 0;
+                gathered_to_ = next.t;
+                contiguous_ = false;  // the next slab's traversal reports every Gaussian it crosses
+                growth_ = 1;
+            }
+            gather_slab(transmittance);
+        }
+        t = std::max(t, waiting_[next_waiting_].enter);
+        return true;
+    }
+
+    SurfaceHit trace(const Ray& part, HitCollector& collector) const {
+        const GaussianHit unused{part.tnear, 0, kInvalidId, kInvalidId};
+        return scene_.bvh().intersect(part, unused, response_, collector, GaussianQuery::overlap);
     }
 
     const Scene& scene_;
     const RenderSettings& settings_;
     std::vector<FieldGaussian>& field_;
-    std::vector<FieldGaussian>& waiting_;
+    std::vector<FieldGaussian>& gathered_;
+    std::vector<Waiting>& waiting_;
+    std::vector<double>& cdfs_;
     GaussianResponse response_;
+    // The ray being marched.
+    const Ray* ray_ = nullptr;
+    bool emission_ = true;
+    MarchObserver* observer_ = nullptr;
+    std::optional<FieldGather> gather_;
+    float length_ = 1;             // |direction|
+    float t_begin_ = 0;            // where the ray enters the scene's box
+    float end_ = 0;                // where the march ends: the scene's edge, or the first surface once gathered
+    SurfaceHit surface_;           // that surface
+    size_t next_waiting_ = 0;      // waiting_[next_waiting_...] have not been entered yet
+    float gathered_to_ = 0;        // where the last slab ended: every Gaussian crossing the ray before it is known
+    size_t gathered_before_ = 0;   // gathered_.size() when the open slab was opened
+    bool contiguous_ = false;      // whether the next slab starts where the last one ended
+    bool gathered_any_ = false;    // whether the last slab found Gaussians
+    double growth_ = 1;            // the next slab's length in units of volume_slab_steps steps
+    float guess_ = 0;              // the horizon: the first slab reaches at least this far
     uint32_t traversals_ = 0;
+    float ended_at_ = 0;
 };
 
 }  // namespace
 
-GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
-                             MarchObserver* observer) {
-    thread_local Marcher::Buffers buffers;  // the backward replays rays one by one: no allocation per ray
-    return Marcher(scene, settings, buffers).march(ray, true, observer);
+void march_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
+                  MarchObserver* const* observers, GaussianSegment* segments, Horizon* horizon, bool emission) {
+    // One set of buffers per lane and thread, kept between packets: no allocation per ray.
+    thread_local Marcher::Buffers buffers[kPacketSize];
+    std::optional<Marcher> marchers[kPacketSize];
+    // Without skipping, every slab spans volume_slab_steps steps (the plain march, the ablations' baseline).
+    const float guess = horizon && settings.volume_skip_empty ? horizon->t : -std::numeric_limits<float>::infinity();
+    Ray slabs[kPacketSize];
+    GaussianHit unused[kPacketSize];
+    HitCollector* collectors[kPacketSize];
+    int lanes[kPacketSize], n = 0;
+    for (int i = 0; i < count; ++i) {
+        segments[i] = GaussianSegment{};
+        Marcher& marcher = marchers[i].emplace(scene, settings, buffers[i]);
+        if (!marcher.begin(rays[i], emission, observers ? observers[i] : nullptr, guess)) continue;
+        slabs[n] = marcher.open_slab(1.0);
+        unused[n] = GaussianHit{slabs[n].tnear, 0, kInvalidId, kInvalidId};
+        collectors[n] = &marcher.collector();
+        lanes[n++] = i;
+    }
+    if (n == 0) return;
+    // The first slabs in one packet traversal: neighbouring rays share the BVH walk and each Gaussian's read.
+    SurfaceHit surfaces[kPacketSize];
+    const GaussianResponse response(settings.alpha_min, settings.alpha_max);
+    scene.bvh().intersect(n, slabs, unused, response, collectors, surfaces, GaussianQuery::overlap);
+    float packet_end = 0;
+    for (int j = 0; j < n; ++j) {
+        Marcher& marcher = *marchers[lanes[j]];
+        marcher.close_slab(slabs[j], surfaces[j]);
+        segments[lanes[j]] = marcher.run();
+        packet_end = std::max(packet_end, marcher.ended_at());
+    }
+    if (horizon) horizon->t = packet_end * Horizon::kMargin;
 }
 
 void trace_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
-                  GaussianSegment* segments) {
-    Marcher::Buffers buffers;
-    Marcher marcher(scene, settings, buffers);
-    for (int i = 0; i < count; ++i) segments[i] = marcher.march(rays[i], true);
+                  GaussianSegment* segments, Horizon* horizon) {
+    march_volume(scene, rays, count, settings, nullptr, segments, horizon);
 }
 
 float volume_transmittance(const Scene& scene, const Ray& ray, const RenderSettings& settings, SurfaceHit& surface) {
-    thread_local Marcher::Buffers buffers;  // one shadow ray at a time per thread
-    const GaussianSegment segment = Marcher(scene, settings, buffers).march(ray, false);
+    GaussianSegment segment;
+    march_volume(scene, &ray, 1, settings, nullptr, &segment, nullptr, false);
     surface = segment.surface;
     return segment.transmittance < settings.transmittance_min ? 0.0f : segment.transmittance;
 }

@@ -7,7 +7,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "render/compositor.h"
+#include "render/methods.h"
 
 namespace splatray {
 
@@ -52,9 +52,14 @@ public:
     virtual void step(const FieldGaussian* field, size_t count, const MarchStep& step) = 0;
 };
 
-// Marches one camera ray through the density field up to its first surface, telling `observer` (if any) each
-// step with emission. The render calls it through trace_volume.
-GaussianSegment march_volume(const Scene& scene, const Ray& ray, const RenderSettings& settings,
-                             MarchObserver* observer = nullptr);
+// Marches `count` (1..kPacketSize) rays through the density field up to their first surfaces, telling
+// observers[i] (if observers is given and it is not null) each step of ray i; without emission only the
+// transmittance is kept (shadow rays). Their first slabs are gathered by one packet traversal (neighbouring
+// camera rays share the BVH walk), each reaching `horizon` (kept per image tile: where the last packet ended),
+// then each ray is marched alone. The render calls it through trace_volume; the slabs change the speed, never
+// the steps.
+void march_volume(const Scene& scene, const Ray* rays, int count, const RenderSettings& settings,
+                  MarchObserver* const* observers, GaussianSegment* segments, Horizon* horizon = nullptr,
+                  bool emission = true);
 
 }  // namespace splatray

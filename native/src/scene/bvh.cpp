@@ -6,6 +6,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "math/simd.h"
+
 #if SPLATRAY_EMBREE_MAJOR >= 4
 #include <embree4/rtcore.h>
 using EmbreeContext = RTCRayQueryContext;
@@ -92,23 +94,6 @@ inline void gaussian_peak(const Particle& p, float ox, float oy, float oz, float
     log_alpha = p.log_opacity - float(0.5 * profile.d2);
 }
 
-// The overlap query's test: where the ray o + t d enters the Gaussian's bounding ellipsoid, if (tnear, tfar)
-// crosses it.
-inline bool bound_entry(const Particle& p, const CloudGeometry& geometry, float ox, float oy, float oz, float dx,
-                        float dy, float dz, float tnear, float tfar, float& t_enter) {
-    const RayProfile profile = ray_profile(p, ox, oy, oz, dx, dy, dz);
-    const double slack = double(bound_radius_squared(p.opacity, geometry.alpha_min, geometry.bound_scale)) - profile.d2;
-    if (!(slack >= 0)) return false;
-    const double half = std::sqrt(slack / profile.dd);
-    const double enter = profile.peak - half;
-    if (!(enter < tfar && profile.peak + half > tnear)) return false;
-    // tnear exactly where the bound was entered before tnear, strictly after it otherwise (even where the entry
-    // rounds to tnear): a gather that starts where the previous one ended tells the Gaussians it already had.
-    t_enter = enter < double(tnear) ? tnear
-                                    : std::max(float(enter), std::nextafter(tnear, std::numeric_limits<float>::infinity()));
-    return true;
-}
-
 // Alpha of a peak, or false where it is under alpha_min (checked on the log first, to skip most exp calls).
 inline bool peak_alpha(float log_alpha, const GaussianResponse& response, float& alpha) {
     if (!(log_alpha >= response.log_alpha_min)) return false;
@@ -130,14 +115,8 @@ void cloud_bounds(const RTCBoundsFunctionArguments* args) {
     out->upper_x = box.upper.x; out->upper_y = box.upper.y; out->upper_z = box.upper.z;
 }
 
-// The Gaussian callbacks' peak computations vectorise across a packet's rays: GCC compiles them twice, for
-// x86-64-v3 (AVX2, FMA) and for baseline x86-64, and picks the clone for the CPU at load time, so one wheel
-// serves every machine (measured on the seal: 6-9 % of the whole render).
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
-#define SPLATRAY_SIMD_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define SPLATRAY_SIMD_CLONES
-#endif
+// The Gaussian callbacks' peak computations vectorise across a packet's rays, compiled for x86-64-v3 and baseline
+// (SPLATRAY_SIMD_CLONES; measured on the seal: 6-9 % of the whole render).
 
 // Up to this many rays reach a callback together; the peaks of all of them are computed in one vectorisable loop.
 constexpr unsigned kMaxCallbackRays = 16;
@@ -156,21 +135,35 @@ inline void pull_in(const RTCIntersectFunctionNArguments* args, unsigned i, floa
 }
 
 // GaussianQuery::overlap: every Gaussian whose bound the ray's interval crosses, reported where the ray enters it.
-void cloud_overlap(const RTCIntersectFunctionNArguments* args, TraceContext* context, const CloudGeometry& geometry,
-                   const Particle& p) {
+SPLATRAY_SIMD_CLONES void cloud_overlap(const RTCIntersectFunctionNArguments* args, TraceContext* context,
+                                        const CloudGeometry& geometry, const Particle& p) {
+    const unsigned n = std::min(args->N, kMaxCallbackRays);
     RTCRayN* rays = RTCRayHitN_RayN(args->rayhit, args->N);
-    const unsigned N = args->N;
-    for (unsigned i = 0; i < N; ++i) {
-        if (!args->valid[i]) continue;
-        const float tfar = RTCRayN_tfar(rays, N, i);
-        float t_enter;
-        if (!bound_entry(p, geometry, RTCRayN_org_x(rays, N, i), RTCRayN_org_y(rays, N, i),
-                         RTCRayN_org_z(rays, N, i), RTCRayN_dir_x(rays, N, i), RTCRayN_dir_y(rays, N, i),
-                         RTCRayN_dir_z(rays, N, i), RTCRayN_tnear(rays, N, i), tfar, t_enter))
-            continue;
+    RayProfile profiles[kMaxCallbackRays];
+    for (unsigned i = 0; i < n; ++i)
+        profiles[i] = ray_profile(p, RTCRayN_org_x(rays, args->N, i), RTCRayN_org_y(rays, args->N, i),
+                                  RTCRayN_org_z(rays, args->N, i), RTCRayN_dir_x(rays, args->N, i),
+                                  RTCRayN_dir_y(rays, args->N, i), RTCRayN_dir_z(rays, args->N, i));
+    const double radius2 = bound_radius_squared(p.opacity, geometry.alpha_min, geometry.bound_scale);
+    for (unsigned i = 0; i < n; ++i) {
+        // The bound is [peak - h, peak + h], h² = slack / dd: it crosses (tnear, tfar) where the peak's distance
+        // e from the interval is under h, e² dd < slack, tested before any square root (most candidates miss);
+        // generously, so that the exact test below alone decides at the bound's ends.
+        const RayProfile& profile = profiles[i];
+        const double slack = radius2 - profile.d2;
+        const float tnear = RTCRayN_tnear(rays, args->N, i), tfar = RTCRayN_tfar(rays, args->N, i);
+        const double gap = std::max({double(tnear) - profile.peak, profile.peak - double(tfar), 0.0});
+        if (!args->valid[i] || !(slack >= 0) || !(gap * gap * profile.dd <= slack * (1 + 1e-9))) continue;
+        const double half = std::sqrt(slack / profile.dd), enter = profile.peak - half;
+        if (!(enter < tfar && profile.peak + half > tnear)) continue;  // the exact test, at the bound's ends
+        // tnear exactly where the bound was entered before tnear, strictly after it otherwise (even where the
+        // entry rounds to tnear): a gather that starts where the previous one ended tells the Gaussians it had.
+        const float t_enter =
+            enter < double(tnear) ? tnear
+                                  : std::max(float(enter), std::nextafter(tnear, std::numeric_limits<float>::infinity()));
         const float alpha = std::min(context->response->alpha_max, p.opacity);
         const GaussianHit hit{t_enter, alpha, args->context->instID[0], args->primID};
-        pull_in(args, i, context->collectors[RTCRayN_id(rays, N, i)]->add(hit, tfar));
+        pull_in(args, i, context->collectors[RTCRayN_id(rays, args->N, i)]->add(hit, tfar));
     }
 }
 

@@ -17,8 +17,10 @@
 // geometry needs (DistanceMoments: the chain rule the kbuffer pass uses too), and n = 0 alone the density's. They
 // add up over the steps through the Gaussian, so the chain rule runs once per Gaussian and ray.
 #include <cmath>
+#include <optional>
 #include <vector>
 
+#include "math/simd.h"
 #include "render/volume.h"
 #include "train/backward.h"
 #include "train/gradients.h"
@@ -42,25 +44,39 @@ struct RaySums {
     double z_end = NAN, g_end = 0;  // the last step's end, z and exp(−rate² z²): the next step's start
 };
 
-// Replays rays of one tile and adds their gradients into a block's buffer. The colour's chain rule runs once per
-// Gaussian and ray, when the ray's march is over; the geometry's and density's once per Gaussian and tile.
-class VolumeBackward final : public MarchObserver {
+// What a tile's rays add up per Gaussian for its geometry and density, and the chain rule from there to the
+// parameters, once per Gaussian and tile.
+class TileGradients {
 public:
-    VolumeBackward(const Scene& scene, const TrainableCloud& cloud, const RenderSettings& settings, float* gradients)
-        : scene_(scene), cloud_(cloud), settings_(settings), gradients_(gradients),
-          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)),
-          tile_slot_(cloud.count, 0) {}
+    TileGradients(const Scene& scene, const TrainableCloud& cloud, float* gradients)
+        : scene(scene), cloud(cloud), gradients(gradients), sh_count((cloud.sh_degree + 1) * (cloud.sh_degree + 1)),
+          stride(GradientSlot::stride(sh_count)), tile_slot_(cloud.count, 0) {}
 
-    // The chain rule from the tile's sums to the parameters, once per Gaussian and tile (the sums are linear in
-    // what each ray adds: DistanceMoments in the cloud's object space, and dL/d ln σ).
-    void finish_tile() {
-        for (const TileSums& sums : tile_sums_) {
+    struct Sums {
+        DistanceMoments moments;
+        double d_log_density = 0;
+        uint32_t index = 0;
+    };
+    // The tile's sums for Gaussian `index`.
+    Sums& sums(uint32_t index) {
+        uint32_t& n = tile_slot_[index];
+        if (n == 0) {
+            tile_sums_.push_back(Sums{});
+            tile_sums_.back().index = index;
+            n = uint32_t(tile_sums_.size());
+        }
+        return tile_sums_[n - 1];
+    }
+
+    // The sums are linear in what each ray adds (DistanceMoments in the cloud's object space, and dL/d ln σ).
+    void finish() {
+        for (const Sums& sums : tile_sums_) {
             tile_slot_[sums.index] = 0;
-            float* slot = gradients_ + size_t(sums.index) * size_t(stride_);
+            float* slot = gradients + size_t(sums.index) * size_t(stride);
             // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
             // o = sigmoid(logit): d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the
             // opacity is clamped.
-            const ActivatedGaussian gaussian(cloud_, sums.index);
+            const ActivatedGaussian gaussian(cloud, sums.index);
             if (gaussian.opacity < kDensityOpacityMax)
                 slot[GradientSlot::opacity] +=
                     float(sums.d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
@@ -70,15 +86,34 @@ public:
         tile_sums_.clear();
     }
 
-    void differentiate(const Ray& ray, const float* rgba, const float* d_rgba) {
+    const Scene& scene;
+    const TrainableCloud& cloud;
+    float* const gradients;
+    const int sh_count, stride;
+
+private:
+    std::vector<uint32_t> tile_slot_;  // per Gaussian: 1 + its position in tile_sums_, 0 if the tile has none
+    std::vector<Sums> tile_sums_;
+};
+
+// Replays one ray and adds its gradients into the tile's. The colour's chain rule runs once per Gaussian and
+// ray, when the ray's march is over (finish).
+class RayBackward final : public MarchObserver {
+public:
+    explicit RayBackward(TileGradients& tile) : tile_(tile) {}
+
+    // Before the ray's march: the ray, its rendered RGBA and dL/dRGBA.
+    void start(const Ray& ray, const float* rgba, const float* d_rgba) {
         ray_ = &ray;
         rgba_ = rgba;
         d_rgba_ = d_rgba;
         frame_ = ObjectFrame{};
-        march_volume(scene_, ray, settings_, this);
+        sums_.clear();
+    }
+
+    void finish() {
         for (const RaySums& sum : sums_)
             if (sum.weight > 0) accumulate(sum);
-        sums_.clear();
     }
 
     // The march meets each Gaussian (each instance of it) once per ray: its sums are tagged on it.
@@ -93,6 +128,13 @@ public:
         double shared = d_rgba_[3] * (1.0 - double(rgba_[3]));
         for (int c = 0; c < 3; ++c)
             shared += d_rgba_[c] * (slope * double(s.colored[c]) - (double(rgba_[c]) - double(s.radiance[c])));
+        // exp(−r² z²) at the step's end for every Gaussian at once (vectorised); its start is the last step's end.
+        ends_.resize(count);
+        for (size_t l = 0; l < count; ++l) {
+            const double z = field[l].clamp(s.t1) - field[l].peak;
+            ends_[l] = -field[l].rate * field[l].rate * z * z;
+        }
+        exp_each(ends_.data(), count);
         for (size_t l = 0; l < count; ++l) {
             const FieldGaussian& g = field[l];
             if (!(g.depth > 0)) continue;
@@ -103,7 +145,7 @@ public:
             // (by parts) from the ends.
             const double r2 = g.rate * g.rate;
             const double za = g.clamp(s.t0) - g.peak, zb = g.clamp(s.t1) - g.peak;
-            const double ga = za == sum.z_end ? sum.g_end : std::exp(-r2 * za * za), gb = std::exp(-r2 * zb * zb);
+            const double ga = za == sum.z_end ? sum.g_end : std::exp(-r2 * za * za), gb = ends_[l];
             sum.z_end = zb;
             sum.g_end = gb;
             const double m0 = g.depth / g.density;
@@ -119,24 +161,18 @@ public:
 private:
     void accumulate(const RaySums& sum) {
         const FieldGaussian& g = sum.gaussian;
-        frame_.enter(scene_, *ray_, g.instance, cloud_.sh_degree);
-        float* slot = gradients_ + size_t(g.index) * size_t(stride_);
+        frame_.enter(tile_.scene, *ray_, g.instance, tile_.cloud.sh_degree);
+        float* slot = tile_.gradients + size_t(g.index) * size_t(tile_.stride);
         slot[GradientSlot::weight] += float(sum.weight);
         const double d_color[3] = {d_rgba_[0] * sum.weight, d_rgba_[1] * sum.weight, d_rgba_[2] * sum.weight};
-        accumulate_color_gradient(frame_.basis, sh_count_, g.color, d_color, slot);
+        accumulate_color_gradient(frame_.basis, tile_.sh_count, g.color, d_color, slot);
 
         // dL/d ln σ = Σ dL/dτ · τ; the integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
         // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d from the mean. Both add up over
-        // the tile's rays (finish_tile).
-        uint32_t& n = tile_slot_[g.index];
-        if (n == 0) {
-            tile_sums_.push_back(TileSums{});
-            tile_sums_.back().index = g.index;
-            n = uint32_t(tile_sums_.size());
-        }
-        TileSums& sums = tile_sums_[n - 1];
+        // the tile's rays (TileGradients::finish).
+        TileGradients::Sums& sums = tile_.sums(g.index);
         sums.d_log_density += g.density * sum.moment[0];
-        const float* mean = cloud_.means + 3 * size_t(g.index);
+        const float* mean = tile_.cloud.means + 3 * size_t(g.index);
         Vec3d base;
         for (int k = 0; k < 3; ++k)
             base[k] = double(frame_.origin[k]) - double(mean[k]) + g.peak * double(frame_.direction[k]);
@@ -144,40 +180,51 @@ private:
                               -0.5 * g.density * sum.moment[1], -0.5 * g.density * sum.moment[2]);
     }
 
-    const Scene& scene_;
-    const TrainableCloud& cloud_;
-    const RenderSettings& settings_;
-    float* gradients_;
-    int sh_count_, stride_;
+    TileGradients& tile_;
     const Ray* ray_ = nullptr;
     const float* rgba_ = nullptr;
     const float* d_rgba_ = nullptr;
     ObjectFrame frame_;
     std::vector<RaySums> sums_;  // the ray's Gaussians so far, in the order the march entered them
-    // What the tile's rays add up per Gaussian for its geometry and density.
-    struct TileSums {
-        DistanceMoments moments;
-        double d_log_density = 0;
-        uint32_t index = 0;
-    };
-    std::vector<uint32_t> tile_slot_;  // per Gaussian: 1 + its position in tile_sums_, 0 if the tile has none
-    std::vector<TileSums> tile_sums_;
+    std::vector<double> ends_;   // a step's exp(−r² z²) at its end, one per Gaussian of the field
 };
+
+// Replays the tile's rays in packets of neighbours, as the render traces them.
+void backward_tile(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
+                   const RenderSettings& settings, PixelGradients pixels, int x0, int x1, int y0, int y1,
+                   float* gradients) {
+    TileGradients tile(scene, cloud, gradients);
+    std::optional<RayBackward> lanes[kPacketSize];
+    MarchObserver* observers[kPacketSize];
+    for (int i = 0; i < kPacketSize; ++i) observers[i] = &lanes[i].emplace(tile);
+    Ray rays[kPacketSize];
+    int count = 0;
+    Horizon horizon;
+    const auto march = [&] {
+        GaussianSegment segments[kPacketSize];
+        march_volume(scene, rays, count, settings, observers, segments, &horizon);
+        for (int i = 0; i < count; ++i) lanes[i]->finish();
+        count = 0;
+    };
+    for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+            const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
+            const float* d_rgba = pixels.d_rgba + 4 * pixel;
+            if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
+            rays[count] = pixel_ray(camera, x, y);
+            lanes[count]->start(rays[count], pixels.rgba + 4 * pixel, d_rgba);
+            if (++count == kPacketSize) march();
+        }
+    if (count > 0) march();
+    tile.finish();
+}
 
 }  // namespace
 
 void backward_volume(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
                      const RenderSettings& settings, PixelGradients pixels, CloudGradients out) {
     backward_tiles(cloud, camera, settings, [&](int x0, int x1, int y0, int y1, float* gradients) {
-        VolumeBackward backward(scene, cloud, settings, gradients);
-        for (int y = y0; y < y1; ++y)
-            for (int x = x0; x < x1; ++x) {
-                const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
-                const float* d_rgba = pixels.d_rgba + 4 * pixel;
-                if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
-                backward.differentiate(pixel_ray(camera, x, y), pixels.rgba + 4 * pixel, d_rgba);
-            }
-        backward.finish_tile();
+        backward_tile(scene, cloud, camera, settings, pixels, x0, x1, y0, y1, gradients);
     }, out);
 }
 
