@@ -8,8 +8,9 @@ bench_train_lego.{json,md,png} (into docs/ unless --out says otherwise): held-ou
 wall time, and charts of PSNR against training time and against Gaussian count, both trainers on each. The
 issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ahead of the peer.
 `--method volume` trains (and scores) splatray through the volume method instead, into
-bench_train_lego_volume.{json,md,png}, and compares it with the kbuffer run's bench_train_lego.json there.
-The trained scene is saved to out/bench_train_lego[_volume].ply for the render benchmarks.
+bench_train_lego_volume.{json,md,png}, and then, in the same run and for the same time, kbuffer from the same
+initial Gaussians as its baseline (issue 6: within 0.5 dB of kbuffer's held-out PSNR). The trained scenes are
+saved to out/bench_train_lego[_volume].ply for the render benchmarks.
 
 Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120] [--no-peer] [--out FOLDER]
        [--method kbuffer|volume]
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from pathlib import Path
@@ -53,11 +53,9 @@ def scored_training(trainer, test_views: list, seconds: float, eval_every: float
     curve = [score()]
     next_eval = eval_every
     while not trainer.done():
-        trainer.config.max_seconds = min(next_eval, seconds)
-        trainer.run()
+        trainer.run(until_seconds=min(next_eval, seconds))  # a pause: the run's schedules span all `seconds`
         curve.append(score())
         next_eval += eval_every
-        trainer.config.max_seconds = seconds
     return curve
 
 
@@ -95,7 +93,9 @@ def markdown(result: dict) -> str:
                  f"target).\n\n{ahead_line(result)}")
     versus = result.get("versus_kbuffer")
     if versus is not None:
-        text += (f"\n\nAgainst kbuffer's run ({versus['source']}): {result['final']['psnr']:.2f} dB against "
+        text += ("\n\n## Baseline: splatray (kbuffer), same run, same time\n\n"
+                 + format_table(versus["curve"], COLUMNS, markdown=True) +
+                 f"\n\nAgainst kbuffer ({versus['source']}): {result['final']['psnr']:.2f} dB against "
                  f"{versus['psnr']:.2f} dB, {result['final']['psnr'] - versus['psnr']:+.2f} dB (the issue asks for "
                  f"-0.5 dB or better: {'met' if versus['met'] else 'not met'}).")
     floor = result["floor"]
@@ -124,6 +124,13 @@ def chart(result: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def save_model(trainer: Trainer, name: str) -> None:
+    """The trained scene, for the render benchmarks: out/NAME.ply."""
+    model = REPO_ROOT / "out" / f"{name}.ply"
+    model.parent.mkdir(parents=True, exist_ok=True)
+    sr.save(trainer.parameters.to_cloud(source=str(model)), model)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=FLOOR_MINUTES, help="training wall time of each trainer")
@@ -147,15 +154,15 @@ def main() -> int:
     result = {"benchmark": "train_lego_200", "machine": machine_info(), "minutes": args.minutes,
               "method": args.method, "final": final, "curve": curve, "config": vars(config),
               "cpu_load_before": load_before}
-    model = REPO_ROOT / "out" / f"{name}.ply"  # the trained scene, for the render benchmarks
-    model.parent.mkdir(parents=True, exist_ok=True)
-    sr.save(trainer.parameters.to_cloud(source=str(model)), model)
-    kbuffer_run = args.out / "bench_train_lego.json"
-    if args.method != "kbuffer" and kbuffer_run.exists():
-        reference = json.loads(kbuffer_run.read_text())
-        result["versus_kbuffer"] = {"source": kbuffer_run.name, "psnr": reference["final"]["psnr"],
-                                    "curve": reference["curve"],
-                                    "met": final["psnr"] >= reference["final"]["psnr"] - VOLUME_GAP_DB}
+    save_model(trainer, name)
+    if args.method != "kbuffer":
+        # The baseline, in the same run: the same initial Gaussians (the same seed) through kbuffer.
+        baseline = Trainer(train_views, dataclasses.replace(config, method="kbuffer"))
+        baseline_curve = scored_training(baseline, test_views, seconds, args.eval_every, "kbuffer")
+        save_model(baseline, "bench_train_lego")
+        result["versus_kbuffer"] = {"source": "this run", "psnr": baseline_curve[-1]["psnr"],
+                                    "curve": baseline_curve,
+                                    "met": final["psnr"] >= baseline_curve[-1]["psnr"] - VOLUME_GAP_DB}
 
     ahead = True
     if not args.no_peer:

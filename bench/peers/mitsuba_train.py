@@ -27,7 +27,7 @@ import numpy as np
 from splatray.metrics import psnr
 from splatray.train.losses import photometric, ssim
 from splatray.train.parameters import GaussianParameters
-from splatray.train.trainer import TrainConfig, TrainingDiverged
+from splatray.train.trainer import TrainConfig, TrainingDiverged, means_learning_rate, schedule_progress
 
 from .mitsuba_ellipsoids import CLOUD_KEY, MAX_DEPTH, backdrop_dict, import_mitsuba, scene_dict, sensor_dict
 
@@ -38,7 +38,8 @@ ADAM_EPSILON = 1e-15
 
 class MitsubaTrainer:
     """Trains Mitsuba's ellipsoids on `views` from `parameters` (left unchanged), with the time-limited interface
-    of splatray's Trainer: `config.max_seconds`, `run()`, `done()`, `evaluate(views)`, `iteration`, `seconds`."""
+    of splatray's Trainer: `config.max_seconds`, `run(until_seconds)`, `done()`, `evaluate(views)`, `iteration`,
+    `seconds`, and its schedule (the means' learning rate follows `schedule_progress`)."""
 
     def __init__(self, views, parameters: GaussianParameters, extent: float, config: TrainConfig,
                  threads: int = 2, max_depth: int = MAX_DEPTH):
@@ -82,10 +83,8 @@ class MitsubaTrainer:
     # --- the parameterisation -------------------------------------------------------------------------
 
     def means_learning_rate(self) -> float:
-        c = self.config
-        progress = min(1.0, self.iteration / max(1, c.iterations - 1))
-        return self.extent * math.exp((1 - progress) * math.log(c.lr_means_initial)
-                                      + progress * math.log(c.lr_means_final))
+        return self.extent * means_learning_rate(self.config, schedule_progress(self.config, self.iteration,
+                                                                                self.seconds))
 
     def sh_learning_rates(self, coefficients: int) -> np.ndarray:
         per_coefficient = np.full((coefficients, 3), self.config.lr_sh_dc / self.config.lr_sh_rest_divisor)
@@ -126,8 +125,8 @@ class MitsubaTrainer:
         c = self.config
         return self.iteration >= c.iterations or (c.max_seconds is not None and self.seconds >= c.max_seconds)
 
-    def run(self) -> None:
-        while not self.done():
+    def run(self, until_seconds: float | None = None) -> None:
+        while not self.done() and (until_seconds is None or self.seconds < until_seconds):
             start = time.perf_counter()
             self.step()
             self.seconds += time.perf_counter() - start

@@ -544,6 +544,24 @@ def test_opacity_reset_in_time_limited_runs(lego, seconds, step_seconds, resets)
     assert (trainer.parameters.opacities().max() < 0.02) == resets
 
 
+@pytest.mark.parametrize("seconds, densifying", [(0.0, True), (49.0, True), (51.0, False), (100.0, False)])
+def test_time_limited_runs_anneal_and_densify_in_proportion(lego, seconds, densifying):
+    """A 100 s run that will not reach its 7000 iterations: its schedules follow the time. Density control stops
+    at half of it (densify_until / iterations = 3500 / 7000), and the means' learning rate decays to its final
+    value at the time limit, as an iteration-limited run does at its last iteration."""
+    trainer = Trainer(lego[0], TrainConfig(iterations=7000, max_seconds=100.0, initial_count=50))
+    trainer.iteration, trainer.seconds = 1000, seconds
+    assert trainer.densifying() == densifying
+    progress = max(1000 / 6999, seconds / 100)
+    expected = math.exp((1 - progress) * math.log(1.6e-4) + progress * math.log(1.6e-6))
+    assert trainer.learning_rates()["means"] / trainer.extent == pytest.approx(expected, rel=1e-9)
+    unlimited = Trainer(lego[0], TrainConfig(iterations=7000, initial_count=50))
+    unlimited.iteration, unlimited.seconds = 1000, seconds
+    assert unlimited.densifying()
+    assert unlimited.learning_rates()["means"] / unlimited.extent == pytest.approx(
+        math.exp((1 - 1000 / 6999) * math.log(1.6e-4) + 1000 / 6999 * math.log(1.6e-6)), rel=1e-9)
+
+
 def test_train_command_on_a_colmap_model(lego, tmp_path, capsys):
     folder = make_colmap(tmp_path / "colmap", lego, binary=True)
     out = tmp_path / "run"

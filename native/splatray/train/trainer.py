@@ -109,6 +109,20 @@ class StepReport:
     gaussians: int
 
 
+def schedule_progress(config: TrainConfig, iteration: int, seconds: float) -> float:
+    """How far a run is through its schedules, 0..1: by iterations, or in a time-limited run by training time,
+    whichever is further, so that a run its time limit cuts short still anneals and densifies in proportion."""
+    progress = iteration / max(1, config.iterations - 1)
+    if config.max_seconds:
+        progress = max(progress, seconds / config.max_seconds)
+    return min(1.0, progress)
+
+
+def means_learning_rate(config: TrainConfig, progress: float) -> float:
+    """The means' learning rate (times the scene extent): exponential decay from initial to final."""
+    return math.exp((1 - progress) * math.log(config.lr_means_initial) + progress * math.log(config.lr_means_final))
+
+
 def scene_frame(views: list[View]) -> tuple[np.ndarray, float]:
     """The point nearest every camera's optical axis (what the cameras look at) and the median camera distance."""
     origins = np.array([v.camera.position for v in views])
@@ -198,8 +212,7 @@ class Trainer:
 
     def learning_rates(self) -> dict[str, float | np.ndarray]:
         c = self.config
-        progress = min(1.0, self.iteration / max(1, c.iterations - 1))
-        means = math.exp((1 - progress) * math.log(c.lr_means_initial) + progress * math.log(c.lr_means_final))
+        means = means_learning_rate(c, schedule_progress(c, self.iteration, self.seconds))
         sh = np.full((1, self.parameters.sh.shape[1], 1), c.lr_sh_dc / c.lr_sh_rest_divisor, np.float32)
         sh[0, 0, 0] = c.lr_sh_dc
         return {"means": means * self.extent, "log_scales": c.lr_log_scales, "rotations": c.lr_rotations,
@@ -258,7 +271,7 @@ class Trainer:
         if not self.parameters.is_finite():
             raise TrainingDiverged(f"train: non-finite parameters after iteration {self.iteration} "
                                    "(is a learning rate too high?)")
-        if self.iteration < c.densify_until:
+        if self.densifying():
             self.statistics.add_view(camera, self.parameters.means, grads.means, grads.weights)
         self.iteration += 1
         self.control_density()
@@ -266,16 +279,23 @@ class Trainer:
 
     # --- density control ------------------------------------------------------------------------------
 
+    def densifying(self) -> bool:
+        """Density control runs to iteration densify_until, and in a time-limited run to the same share of its
+        time (half of it by default)."""
+        c = self.config
+        in_time = not c.max_seconds or self.seconds <= c.max_seconds * min(1.0, c.densify_until / c.iterations)
+        return self.iteration <= c.densify_until and in_time
+
     def control_density(self) -> None:
         c, i = self.config, self.iteration
-        if i % c.densify_interval == 0 and c.densify_from <= i <= c.densify_until:
+        if i % c.densify_interval == 0 and c.densify_from <= i and self.densifying():
             change = densify_and_prune(self.parameters, self.statistics, c.density(), self.extent, self.rng)
             self.parameters = self.parameters.subset(change.kept).concatenated(change.added)
             self.adam.select(change.kept)
             self.adam.extend(len(change.added))
             self.statistics.reset(len(self.parameters))
             self.reorder()
-        if (i % c.opacity_reset_interval == 0 and i <= c.densify_until
+        if (i % c.opacity_reset_interval == 0 and self.densifying()
                 and self.iterations_left() >= c.opacity_reset_recovery):
             reset_opacities(self.parameters, c.opacity_reset_value)
 
@@ -303,9 +323,10 @@ class Trainer:
         c = self.config
         return self.iteration >= c.iterations or (c.max_seconds is not None and self.seconds >= c.max_seconds)
 
-    def run(self, checkpoint: Path | None = None, report=None) -> None:
-        """Steps until done; `report(StepReport)` after each; checkpoints every checkpoint_interval steps."""
-        while not self.done():
+    def run(self, checkpoint: Path | None = None, report=None, until_seconds: float | None = None) -> None:
+        """Steps until done (or, if given, until `until_seconds` of training time: a pause, the schedules go
+        on as before); `report(StepReport)` after each; checkpoints every checkpoint_interval steps."""
+        while not self.done() and (until_seconds is None or self.seconds < until_seconds):
             start = time.perf_counter()
             result = self.step()
             elapsed = time.perf_counter() - start
