@@ -41,6 +41,8 @@ $(VENV)/.stamp-bench: bench/requirements.txt $(VENV)/.stamp-requirements
 	touch $@
 
 bench: setup $(VENV)/.stamp-bench
+	# Issue 6's run, which also trains the lego scenes bench_volume.py renders (volume, then kbuffer: 40 minutes).
+	$(PY) bench/bench_train_lego.py --method volume --no-peer
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 extension: dist/.stamp-extension

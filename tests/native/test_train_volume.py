@@ -20,6 +20,7 @@ import pytest
 
 import splatray as sr
 from splatray.cli import main
+from splatray.metrics import psnr
 from splatray.render import RenderSettings
 from splatray.train.differentiable import DifferentiableRender
 from splatray.train.parameters import PARAMETER_NAMES
@@ -28,7 +29,8 @@ from splatray.train.trainer import Trainer
 from test_train_gradients import (Float64Cloud, analytic_gradients, camera, engine_loss, finite_difference,
                                   gradient_scene, random_parameters, relative_error)
 from test_train_optimizer import synthetic_config, synthetic_views
-from volume_reference import render_volume_on_grid
+from test_volume import VOLUME_DB
+from volume_reference import render_volume_on_grid, render_volume_reference
 
 SMOOTH = dict(method="volume", alpha_min=1e-9, transmittance_min=0.0)
 FINE = dict(SMOOTH, volume_adaptive_step=False, volume_step_min=0.005)  # the reference's cells: 0.005 as well
@@ -126,20 +128,39 @@ def test_gradients_are_reproducible_and_local(sh1_scene):
 
 # ------------------------------------------------------------------------------------ training
 
-def test_volume_training_recovers_a_known_scene():
-    """Measured: 32.1 dB from 12.7; with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
-    27.8 dB."""
+@pytest.fixture(scope="module")
+def volume_trained():
+    """A scene trained through the volume method (from views of 24 known Gaussians), and its views."""
     views = synthetic_views(method="volume")
     trainer = Trainer(views, synthetic_config(method="volume", iterations=400, densify_until=300))
     assert trainer.settings.method == "volume" and trainer.settings.volume_beta == pytest.approx(
         44 / 2, rel=0.01)  # steps of two pixel footprints: the views' focal length is 44 pixels
     trainer.run()
+    return trainer, views
+
+
+def test_volume_training_recovers_a_known_scene(volume_trained):
+    """Measured: 32.1 dB from 12.7; with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
+    27.8 dB."""
+    trainer, views = volume_trained
     scores = trainer.evaluate(views)
     assert scores["psnr"] >= 30.0, scores
     assert len(trainer.parameters) <= 1000
     # The density cannot grow past opacity 0.99, and the optimiser keeps every opacity under it, where the
     # gradient is alive.
     assert trainer.parameters.opacities().max() < sr._core.DENSITY_OPACITY_MAX
+
+
+def test_volume_trained_scene_matches_the_reference_at_default_settings(volume_trained):
+    """The engine's volume render at its default settings (adaptive step, skipping) of a volume-trained scene,
+    against the independent float64 reference march. Measured: 105 to 107 dB (the kbuffer render of the same
+    scene: 32 to 35 dB)."""
+    trainer, views = volume_trained
+    cloud = trainer.parameters.to_cloud()
+    for view in views[:3]:
+        reference = render_volume_reference(cloud, view.camera)
+        db = psnr(sr.render(cloud, view.camera, method="volume").rgba, reference.rgba)
+        assert db >= VOLUME_DB, f"{view.name}: {db:.1f} dB"
 
 
 def test_train_command_trains_through_the_volume_method(data_dir, tmp_path):
