@@ -93,28 +93,20 @@ private:
 void backward_tile(const Scene& scene, const TrainableCloud& cloud, const CameraDesc& camera,
                    const RenderSettings& settings, PixelGradients pixels, int x0, int x1, int y0, int y1,
                    float* gradients) {
-    Ray rays[kPacketSize];
-    std::optional<BackwardSink> sinks[kPacketSize];
-    HitSink* sink_pointers[kPacketSize];
-    int count = 0;
     Horizon horizon;
-    const auto trace = [&] {
+    for_each_ray_packet(camera, pixels, x0, x1, y0, y1, [&](const Ray* rays, const size_t* indices, int count) {
+        std::optional<BackwardSink> sinks[kPacketSize];
+        HitSink* sink_pointers[kPacketSize];
+        for (int i = 0; i < count; ++i) {
+            const size_t pixel = indices[i];
+            sinks[i].emplace(scene, cloud, rays[i], settings, pixels.rgba + 4 * pixel, pixels.d_rgba + 4 * pixel,
+                             gradients);
+            sink_pointers[i] = &*sinks[i];
+        }
         SurfaceHit surfaces[kPacketSize];
         uint32_t traversals[kPacketSize];
         traverse_kbuffer(scene, rays, count, settings, sink_pointers, surfaces, traversals, &horizon);
-        count = 0;
-    };
-    for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-            const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
-            const float* d_rgba = pixels.d_rgba + 4 * pixel;
-            if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
-            rays[count] = pixel_ray(camera, x, y);
-            sinks[count].emplace(scene, cloud, rays[count], settings, pixels.rgba + 4 * pixel, d_rgba, gradients);
-            sink_pointers[count] = &*sinks[count];
-            if (++count == kPacketSize) trace();
-        }
-    if (count > 0) trace();
+    });
 }
 
 }  // namespace

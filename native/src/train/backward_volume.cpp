@@ -197,25 +197,14 @@ void backward_tile(const Scene& scene, const TrainableCloud& cloud, const Camera
     std::optional<RayBackward> lanes[kPacketSize];
     MarchObserver* observers[kPacketSize];
     for (int i = 0; i < kPacketSize; ++i) observers[i] = &lanes[i].emplace(tile);
-    Ray rays[kPacketSize];
-    int count = 0;
     Horizon horizon;
-    const auto march = [&] {
+    for_each_ray_packet(camera, pixels, x0, x1, y0, y1, [&](const Ray* rays, const size_t* indices, int count) {
+        for (int i = 0; i < count; ++i)
+            lanes[i]->start(rays[i], pixels.rgba + 4 * indices[i], pixels.d_rgba + 4 * indices[i]);
         GaussianSegment segments[kPacketSize];
         march_volume(scene, rays, count, settings, observers, segments, &horizon);
         for (int i = 0; i < count; ++i) lanes[i]->finish();
-        count = 0;
-    };
-    for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-            const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
-            const float* d_rgba = pixels.d_rgba + 4 * pixel;
-            if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
-            rays[count] = pixel_ray(camera, x, y);
-            lanes[count]->start(rays[count], pixels.rgba + 4 * pixel, d_rgba);
-            if (++count == kPacketSize) march();
-        }
-    if (count > 0) march();
+    });
     tile.finish();
 }
 

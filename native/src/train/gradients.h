@@ -77,6 +77,30 @@ inline Ray pixel_ray(const CameraDesc& camera, int x, int y) {
     return camera.generate(float(x) + 0.5f, float(y) + 0.5f, 0.5f, 0.5f);
 }
 
+// The rays of tile [x0,x1) × [y0,y1) whose pixels have a gradient, in packets of up to kPacketSize neighbours
+// in row order (replayed together, as the render traces them): packet(rays, pixels, count) for each, pixels
+// their indices in the image.
+template <typename Packet>
+void for_each_ray_packet(const CameraDesc& camera, PixelGradients pixels, int x0, int x1, int y0, int y1,
+                         Packet&& packet) {
+    Ray rays[kPacketSize];
+    size_t indices[kPacketSize];
+    int count = 0;
+    for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+            const size_t pixel = size_t(y) * size_t(camera.width) + size_t(x);
+            const float* d_rgba = pixels.d_rgba + 4 * pixel;
+            if (d_rgba[0] == 0 && d_rgba[1] == 0 && d_rgba[2] == 0 && d_rgba[3] == 0) continue;
+            rays[count] = pixel_ray(camera, x, y);
+            indices[count] = pixel;
+            if (++count == kPacketSize) {
+                packet(rays, indices, count);
+                count = 0;
+            }
+        }
+    if (count > 0) packet(rays, indices, count);
+}
+
 // Differentiates tile [x0,x1) × [y0,y1), adding into `gradients` (a block's buffer of slots).
 using TileBackward = std::function<void(int x0, int x1, int y0, int y1, float* gradients)>;
 
