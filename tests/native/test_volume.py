@@ -171,6 +171,22 @@ def test_empty_space_skipping_saves_work_at_equal_accuracy(name):
     assert traversals_on < 0.75 * traversals_off, (traversals_on, traversals_off)
 
 
+def test_slabs_change_the_speed_never_the_image():
+    """The steps follow the ray, the field and the transmittance alone: gathering in other slabs (their length,
+    and with it where the tiles' horizons fall) traverses the BVH more or less often and renders the very same
+    image, which is what lets the backward pass replay rays in another order. On the whole seal, where rays
+    saturate at different depths."""
+    cloud = sr.io.load(SEAL)
+    camera = sr.Camera.look_at((0.3, -1.1, -2.8), (0.3, -0.1, 0.2), (0.0, -1.0, 0.0), 40.0, 48, 48)
+    images = [sr.render(cloud, camera, method="volume", volume_slab_steps=steps) for steps in (1, 8, 64)]
+    for img in images[1:]:
+        np.testing.assert_array_equal(img.rgba, images[0].rgba)
+        np.testing.assert_array_equal(img.depth, images[0].depth)
+        assert img.stats["composited"] == images[0].stats["composited"]
+    traversals = [img.stats["traversals"] for img in images]
+    assert traversals[0] > traversals[1] > traversals[2], traversals
+
+
 def test_adaptive_step_saves_work_at_equal_accuracy():
     """On a real capture (the whole seal: Gaussians grow with distance, as in every capture), the largest fixed
     step at least as accurate as the adaptive default takes far more samples. The reference is the engine's own

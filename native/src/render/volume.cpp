@@ -336,7 +336,7 @@ private:
                     return false;
                 }
                 if (!next.found()) return false;
-                t = std::max(t, double(next.t));
+                // t moves on below, to the entry the next slab gathers (next.t is that entry rounded to float).
                 gathered_.clear();
                 waiting_.clear();
                 next_waiting_ = 0;
