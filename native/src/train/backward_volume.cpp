@@ -17,7 +17,6 @@
 // geometry needs (DistanceMoments: the chain rule the kbuffer pass uses too), and n = 0 alone the density's. They
 // add up over the steps through the Gaussian, so the chain rule runs once per Gaussian and ray.
 #include <cmath>
-#include <optional>
 #include <vector>
 
 #include "math/simd.h"
@@ -194,16 +193,16 @@ void backward_tile(const Scene& scene, const TrainableCloud& cloud, const Camera
                    const RenderSettings& settings, PixelGradients pixels, int x0, int x1, int y0, int y1,
                    float* gradients) {
     TileGradients tile(scene, cloud, gradients);
-    std::optional<RayBackward> lanes[kPacketSize];
+    std::vector<RayBackward> lanes(kPacketSize, RayBackward(tile));
     MarchObserver* observers[kPacketSize];
-    for (int i = 0; i < kPacketSize; ++i) observers[i] = &lanes[i].emplace(tile);
+    for (int i = 0; i < kPacketSize; ++i) observers[i] = &lanes[i];
     Horizon horizon;
     for_each_ray_packet(camera, pixels, x0, x1, y0, y1, [&](const Ray* rays, const size_t* indices, int count) {
         for (int i = 0; i < count; ++i)
-            lanes[i]->start(rays[i], pixels.rgba + 4 * indices[i], pixels.d_rgba + 4 * indices[i]);
+            lanes[i].start(rays[i], pixels.rgba + 4 * indices[i], pixels.d_rgba + 4 * indices[i]);
         GaussianSegment segments[kPacketSize];
         march_volume(scene, rays, count, settings, observers, segments, &horizon);
-        for (int i = 0; i < count; ++i) lanes[i]->finish();
+        for (int i = 0; i < count; ++i) lanes[i].finish();
     });
     tile.finish();
 }
