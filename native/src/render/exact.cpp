@@ -9,7 +9,7 @@ namespace {
 
 class AllHits final : public HitCollector {
 public:
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         hits.push_back(hit);
         return tfar;
     }

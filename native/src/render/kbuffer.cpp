@@ -39,25 +39,33 @@ public:
         running_transmittance_ = transmittance;
         cut_ = kNoCut;
         bounded_ = false;
+        sorted_ = 0;
     }
     // Whether the bound pulled the far end in, so that hits beyond it are left for the next pass.
     bool bounded() const { return bounded_; }
 
     // The hits of the pass, nearest first (call once the traversal is over).
     const std::vector<GaussianHit>& sorted_hits() {
-        std::sort(hits_.begin(), hits_.end(), Precedes());
+        sort_hits();
         return hits_;
     }
 
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         if (bounded_ && !precedes(hit, bound_)) return tfar;
-        hits_.push_back(hit);
+        // Field by field: copied whole, GCC passes the hit through the stack as two 8-byte stores and one 16-byte
+        // load, which stalls on store forwarding (3% of a seal render).
+        GaussianHit& slot = hits_.emplace_back();
+        slot.t = hit.t;
+        slot.alpha = hit.alpha;
+        slot.instance = hit.instance;
+        slot.index = hit.index;
         if (!bounded_ && hits_.size() == k_) {
             bound_ = *std::max_element(hits_.begin(), hits_.end(), Precedes());
             bounded_ = true;
         } else if (hits_.size() == 2 * k_) {
             std::nth_element(hits_.begin(), hits_.begin() + std::ptrdiff_t(k_ - 1), hits_.end(), Precedes());
             hits_.resize(k_);
+            sorted_ = 0;
             bound_ = hits_.back();
         }
         if (cut_ == kNoCut) {
@@ -74,18 +82,37 @@ private:
     // The peak of the hit at which the transmittance through the hits kept falls under the minimum (dropping
     // the hits behind it), or kNoCut.
     float find_cut() {
-        std::sort(hits_.begin(), hits_.end(), Precedes());
+        sort_hits();
         float transmittance = start_transmittance_, cut = kNoCut;
         for (size_t i = 0; i < hits_.size(); ++i) {
             transmittance *= 1 - hits_[i].alpha;
             if (transmittance < transmittance_min_) {
                 hits_.resize(i + 1);
+                sorted_ = hits_.size();
                 cut = hits_[i].t;
                 break;
             }
         }
         running_transmittance_ = transmittance;
         return cut;
+    }
+
+    // Sorts the hits. Those of an earlier sort (a cut's scan) stay in order: only the hits added since are
+    // sorted, and merged in from the back.
+    void sort_hits() {
+        const auto added = hits_.begin() + std::ptrdiff_t(sorted_);
+        std::sort(added, hits_.end(), Precedes());
+        if (sorted_ > 0 && added != hits_.end() && precedes(*added, *(added - 1))) {
+            added_.assign(added, hits_.end());
+            size_t kept = sorted_, out = hits_.size();
+            for (size_t next = added_.size(); next > 0;) {
+                if (kept > 0 && precedes(added_[next - 1], hits_[kept - 1]))
+                    hits_[--out] = hits_[--kept];
+                else
+                    hits_[--out] = added_[--next];
+            }
+        }
+        sorted_ = hits_.size();
     }
 
     size_t k_;
@@ -95,7 +122,9 @@ private:
     float cut_ = kNoCut;
     bool bounded_ = false;
     GaussianHit bound_{};  // the k-th nearest hit held, once bounded
-    std::vector<GaussianHit> hits_;  // unordered, all in front of the bound
+    std::vector<GaussianHit> hits_;  // all in front of the bound; the first sorted_ in order
+    size_t sorted_ = 0;
+    std::vector<GaussianHit> added_;  // sort_hits's scratch
 };
 
 // The forward render's sink: the compositor itself.

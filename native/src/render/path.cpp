@@ -95,7 +95,7 @@ private:
 // The Gaussians a shadow ray crosses, kept to multiply in those in front of the surface it ends at.
 class ShadowHits final : public HitCollector {
 public:
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         hits_.push_back(hit);
         return tfar;
     }

@@ -23,7 +23,7 @@ float acceptance(uint32_t ray_seed, const GaussianHit& hit) {
 class NearestAccepted final : public HitCollector {
 public:
     explicit NearestAccepted(uint32_t seed) : seed_(seed) {}
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         if (acceptance(seed_, hit) >= hit.alpha) return tfar;
         if (!found || precedes(hit, nearest)) nearest = hit;
         found = true;

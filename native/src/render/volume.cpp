@@ -60,7 +60,7 @@ public:
         known_before_ = known ? tnear : -std::numeric_limits<float>::infinity();
     }
 
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         if (hit.t <= known_before_) return tfar;
         object_.enter(scene_, ray_, hit.instance);
         const Particle& p = object_.cloud->particle(hit.index);
@@ -95,7 +95,7 @@ private:
 // The closest-entry query: pulls the far end in to the nearest bound entered.
 class NearestEntry final : public HitCollector {
 public:
-    float add(const GaussianHit& hit, float tfar) override {
+    float add(GaussianHit hit, float tfar) override {
         t = std::min(t, hit.t);
         return std::min(tfar, t);
     }

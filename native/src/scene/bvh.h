@@ -43,7 +43,7 @@ class HitCollector {
 public:
     virtual ~HitCollector() = default;
     // Returns the far end the ray may keep (<= tfar).
-    virtual float add(const GaussianHit& hit, float tfar) = 0;
+    virtual float add(GaussianHit hit, float tfar) = 0;
 };
 
 struct GaussianResponse {
