@@ -204,6 +204,19 @@ def test_kbuffer_matches_reference(k, projection, sh_view):
                             f"kbuffer k={k} {projection} {sh_view}")
 
 
+def test_kbuffer_passes_beyond_insertion_sort_size_match_exact():
+    """Passes of more than 128 hits (where the k-buffer's insertion sort hands over to std::sort) and of fewer
+    composite the same hits in the same order as `exact`: no transmittance cut, and a k no ray reaches, so that
+    every ray takes one pass with all its hits."""
+    cloud, cam = scene(3, n=6000), camera("perspective", 4, 4)
+    img = sr.render(cloud, cam, method="kbuffer", k=512, transmittance_min=0)
+    assert img.stats["traversals"] == img.stats["rays"]
+    assert img.hits.min() <= 128 < img.hits.max()
+    exact = sr.render(cloud, cam, method="exact", transmittance_min=0)
+    np.testing.assert_array_equal(img.hits, exact.hits)
+    np.testing.assert_allclose(img.rgba, exact.rgba, rtol=0, atol=1e-6)
+
+
 def test_kbuffer_default_matches_reference():
     img = sr.render(scene(3), camera("perspective"))
     check_against_reference(img, reference(3, "perspective"), KBUFFER_DB, "kbuffer defaults")

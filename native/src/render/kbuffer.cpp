@@ -97,19 +97,21 @@ private:
         return cut;
     }
 
-    // Sorts the hits. Those of an earlier sort (a cut's scan) stay in order: only the hits added since are
-    // sorted, and merged in from the back.
+    // Sorts the hits, keeping those of an earlier sort (a cut's scan) in order. For the few dozen hits of a pass
+    // an insertion sort beats std::sort although they come in far from sorted (on the seal 26 new hits a sort,
+    // shifted 17 places each on average): its loop mispredicts about once per hit, a quicksort's partitions on
+    // every other compare (5% of the render). Beyond 2k = 128 hits (the default k) its quadratic cost would
+    // take over.
     void sort_hits() {
-        const auto added = hits_.begin() + std::ptrdiff_t(sorted_);
-        std::sort(added, hits_.end(), Precedes());
-        if (sorted_ > 0 && added != hits_.end() && precedes(*added, *(added - 1))) {
-            added_.assign(added, hits_.end());
-            size_t kept = sorted_, out = hits_.size();
-            for (size_t next = added_.size(); next > 0;) {
-                if (kept > 0 && precedes(added_[next - 1], hits_[kept - 1]))
-                    hits_[--out] = hits_[--kept];
-                else
-                    hits_[--out] = added_[--next];
+        constexpr size_t kInsertionSortMax = 128;
+        if (hits_.size() > kInsertionSortMax) {
+            std::sort(hits_.begin(), hits_.end(), Precedes());
+        } else {
+            for (size_t i = sorted_; i < hits_.size(); ++i) {
+                const GaussianHit hit = hits_[i];
+                size_t j = i;
+                for (; j > 0 && precedes(hit, hits_[j - 1]); --j) hits_[j] = hits_[j - 1];
+                hits_[j] = hit;
             }
         }
         sorted_ = hits_.size();
@@ -124,7 +126,6 @@ private:
     GaussianHit bound_{};  // the k-th nearest hit held, once bounded
     std::vector<GaussianHit> hits_;  // all in front of the bound; the first sorted_ in order
     size_t sorted_ = 0;
-    std::vector<GaussianHit> added_;  // sort_hits's scratch
 };
 
 // The forward render's sink: the compositor itself.
