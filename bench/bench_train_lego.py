@@ -10,10 +10,11 @@ issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ah
 `--method volume` trains (and scores) splatray through the volume method instead, into
 bench_train_lego_volume.{json,md,png}, and then, in the same run and for the same time, kbuffer from the same
 initial Gaussians as its baseline (issue 6: within 0.5 dB of kbuffer's held-out PSNR). The trained scenes are
-saved to out/bench_train_lego[_volume].ply for the render benchmarks.
+saved to out/bench_train_lego[_volume].ply for the render benchmarks. `--iterations` other than the default
+(7,000) adds `_<N>its` to every name, so that a longer schedule's record sits beside the default's.
 
-Usage: python bench/bench_train_lego.py [--minutes 20] [--eval-every 120] [--no-peer] [--out FOLDER]
-       [--method kbuffer|volume]
+Usage: python bench/bench_train_lego.py [--minutes 20] [--iterations 7000] [--eval-every 120] [--no-peer]
+       [--out FOLDER] [--method kbuffer|volume]
 """
 
 from __future__ import annotations
@@ -100,9 +101,14 @@ def markdown(result: dict) -> str:
                  f"-0.5 dB or better: {'met' if versus['met'] else 'not met'}).")
     floor = result["floor"]
     text += (f"\n\nFloor (>= {FLOOR_DB} dB, <= {FLOOR_GAUSSIANS:,} Gaussians, {FLOOR_MINUTES:g} min, ahead of the "
-             f"peer): {'met' if floor['met'] else 'not met'}"
-             f"{'' if peer is not None else ' (the peer was not run)'}.\n")
+             f"peer): {'met' if floor['met'] else 'not met'}{floor_notes(result, peer is not None)}.\n")
     return text
+
+
+def floor_notes(result: dict, peer_ran: bool) -> str:
+    notes = [] if result["minutes"] <= FLOOR_MINUTES else [f"this run trained for up to {result['minutes']:g} min"]
+    notes += [] if peer_ran else ["the peer was not run"]
+    return "".join(f" ({note})" for note in notes)
 
 
 def chart(result: dict, path: Path) -> None:
@@ -134,17 +140,21 @@ def save_model(trainer: Trainer, name: str) -> None:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=FLOOR_MINUTES, help="training wall time of each trainer")
+    parser.add_argument("--iterations", type=int, default=TrainConfig.iterations,
+                        help="iterations of each trainer (its schedules span them), if --minutes allows")
     parser.add_argument("--eval-every", type=float, default=120.0, help="seconds of training between scores")
     parser.add_argument("--no-peer", action="store_true", help="train splatray only")
     parser.add_argument("--out", type=Path, default=DOCS, help="folder for the JSON, PNG and Markdown (docs/)")
     parser.add_argument("--method", choices=("kbuffer", "volume"), default="kbuffer", help="render method trained")
     args = parser.parse_args()
-    name = "bench_train_lego" + ("" if args.method == "kbuffer" else f"_{args.method}")
+    # A schedule other than the default gets its own files (and models), so that the default's record stays.
+    schedule = "" if args.iterations == TrainConfig.iterations else f"_{args.iterations}its"
+    name = "bench_train_lego" + ("" if args.method == "kbuffer" else f"_{args.method}") + schedule
     seconds = args.minutes * 60
 
     dataset = DATA_ROOT / "lego_200"
     train_views, test_views = (load_nerf_synthetic(dataset, split) for split in ("train", "test"))
-    config = TrainConfig(method=args.method, max_seconds=seconds, budget=FLOOR_GAUSSIANS)
+    config = TrainConfig(method=args.method, iterations=args.iterations, max_seconds=seconds, budget=FLOOR_GAUSSIANS)
     trainer = Trainer(train_views, config)
     # The peer starts from these exact values; copies, because training updates the arrays in place.
     initial = GaussianParameters(**{name: a.copy() for name, a in trainer.parameters.arrays().items()})
@@ -159,7 +169,7 @@ def main() -> int:
         # The baseline, in the same run: the same initial Gaussians (the same seed) through kbuffer.
         baseline = Trainer(train_views, dataclasses.replace(config, method="kbuffer"))
         baseline_curve = scored_training(baseline, test_views, seconds, args.eval_every, "kbuffer")
-        save_model(baseline, "bench_train_lego")
+        save_model(baseline, "bench_train_lego" + schedule)
         result["versus_kbuffer"] = {"source": "this run", "psnr": baseline_curve[-1]["psnr"],
                                     "curve": baseline_curve,
                                     "met": final["psnr"] >= baseline_curve[-1]["psnr"] - VOLUME_GAP_DB}
@@ -188,7 +198,8 @@ def main() -> int:
             "seconds_per_iteration": peer_final["train_seconds"] / max(peer_final["iterations"], 1),
             "agreement": agreement, "cpu_load_before": peer_load_before,
         }
-    passed = final["psnr"] >= FLOOR_DB and final["gaussians"] <= FLOOR_GAUSSIANS and ahead
+    passed = (final["psnr"] >= FLOOR_DB and final["gaussians"] <= FLOOR_GAUSSIANS and ahead
+              and args.minutes <= FLOOR_MINUTES)
     result["floor"] = {"psnr": FLOOR_DB, "minutes": FLOOR_MINUTES, "gaussians": FLOOR_GAUSSIANS,
                        "ahead_of_peer": None if args.no_peer else ahead, "met": passed}
 
