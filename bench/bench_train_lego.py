@@ -106,8 +106,12 @@ def markdown(result: dict) -> str:
 
 
 def floor_notes(result: dict, peer_ran: bool) -> str:
-    notes = [] if result["minutes"] <= FLOOR_MINUTES else [f"this run trained for up to {result['minutes']:g} min"]
-    notes += [] if peer_ran else ["the peer was not run"]
+    """Why the floor line cannot say "met": a cap longer than the floor's minutes, a peer not run."""
+    notes = []
+    if result["minutes"] > FLOOR_MINUTES:
+        notes.append(f"this run trained for up to {result['minutes']:g} min")
+    if not peer_ran:
+        notes.append("the peer was not run")
     return "".join(f" ({note})" for note in notes)
 
 
