@@ -1,5 +1,6 @@
 """COLMAP and instant-ngp datasets, checked against the NeRF-synthetic loader and against COLMAP's own projection;
-undistortion against analytic images; their errors; initialisation from points; the opacity-reset schedule.
+undistortion against analytic images; their errors; initialisation from points; the opacity-reset schedule
+and its Adam restart.
 
 The fixtures are written here: lego_200's cameras converted (by this file's own quaternion and axis code) into
 COLMAP text and binary models and an instant-ngp transforms.json, with random points around the model.
@@ -520,8 +521,20 @@ def _opacity_after_control(views, iteration, **config):
                     densify_until=10 ** 6, initial_count=50)
     trainer = Trainer(views, TrainConfig(**{**settings, **config}))
     trainer.parameters.opacity_logits[:] = 3.0
+    for moments in (trainer.adam.first, trainer.adam.second):
+        for array in moments.values():
+            array[...] = 1.0
     trainer.iteration = iteration
     return trainer
+
+
+def _check_reset(trainer, resets: bool) -> None:
+    """The opacities are reset, and their Adam moments zeroed (3DGS's restart), or neither; the other moments
+    stay as they were."""
+    assert (trainer.parameters.opacities().max() < 0.02) == resets
+    for moments in (trainer.adam.first, trainer.adam.second):
+        assert np.all(moments["opacity_logits"] == (0.0 if resets else 1.0))
+        assert all(np.all(array == 1.0) for name, array in moments.items() if name != "opacity_logits")
 
 
 @pytest.mark.parametrize("iterations, iteration, resets", [(5000, 100, True), (5000, 4000, True),
@@ -529,7 +542,7 @@ def _opacity_after_control(views, iteration, **config):
 def test_opacity_reset_never_fires_in_the_last_iterations(lego, iterations, iteration, resets):
     trainer = _opacity_after_control(lego[0], iteration, iterations=iterations)
     trainer.control_density()
-    assert (trainer.parameters.opacities().max() < 0.02) == resets
+    _check_reset(trainer, resets)
 
 
 @pytest.mark.parametrize("seconds, step_seconds, resets", [(10.0, 0.01, True), (95.0, 0.01, False),
@@ -541,7 +554,7 @@ def test_opacity_reset_in_time_limited_runs(lego, seconds, step_seconds, resets)
                                      max_seconds=100.0, opacity_reset_interval=100)
     trainer.seconds, trainer.step_seconds = seconds, step_seconds
     trainer.control_density()
-    assert (trainer.parameters.opacities().max() < 0.02) == resets
+    _check_reset(trainer, resets)
 
 
 @pytest.mark.parametrize("seconds, densifying", [(0.0, True), (49.0, True), (51.0, False), (100.0, False)])

@@ -35,6 +35,12 @@ class Adam:
             update = (m / correction1) / (np.sqrt(v / correction2) + self.epsilon)
             getattr(parameters, name)[select] -= (learning_rates[name] * update).astype(np.float32)
 
+    def restart(self, name: str) -> None:
+        """Zeroes one array's moments (as 3DGS does for the opacities it resets): moments that remember the
+        gradients from before would scale its next steps by them."""
+        for moments in (self.first, self.second):
+            moments[name][...] = 0
+
     def select(self, index) -> None:
         """Keeps the moments of the Gaussians `index` (a mask or indices, in that order)."""
         for moments in (self.first, self.second):

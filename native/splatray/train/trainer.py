@@ -298,6 +298,9 @@ class Trainer:
         if (i % c.opacity_reset_interval == 0 and self.densifying()
                 and self.iterations_left() >= c.opacity_reset_recovery):
             reset_opacities(self.parameters, c.opacity_reset_value)
+            # Dense Gaussians' logit gradients are large under the volume method (dτ/dlogit = o): without a
+            # restart their second moments would shrink the steps that recover the opacities for ~1000 iterations.
+            self.adam.restart("opacity_logits")
 
     def iterations_left(self) -> float:
         """Iterations still to run: to the iteration limit, and in a time-limited run also an estimate of how
