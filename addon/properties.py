@@ -30,7 +30,7 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
     preview_samples: IntProperty(name="Viewport Samples", description="Samples per pixel in the viewport",
                                  default=1, min=1, soft_max=16, max=4096)
     k: IntProperty(name="Hits per Traversal", description="How many hits a k-buffer traversal collects",
-                   default=64, min=1, max=1024)
+                   default=256, min=1, max=1024)
     alpha_min: FloatProperty(name="Minimum Alpha", description="Hits fainter than this are skipped",
                              default=1 / 255, min=1e-6, max=1.0, precision=5)
     alpha_max: FloatProperty(name="Maximum Alpha", description="A Gaussian's alpha is clamped to this",

@@ -29,7 +29,7 @@ CAMERA = {"eye": (0.3, -1.1, -2.8), "target": (0.3, -0.1, 0.2), "up": (0.0, -1.0
 
 # Each setting is varied alone; the engine's default value is added to its list when missing.
 SWEEP_VALUES = {
-    "k": [1, 2, 4, 8, 16, 32],
+    "k": [1, 2, 4, 8, 16, 32, 64, 128, 512],
     "alpha_min": [1 / 255, 0.01, 0.02, 0.05],
     "transmittance_min": [1e-4, 1e-3, 1e-2, 0.05],
     "bound_scale": [0.6, 0.7, 0.8, 0.9, 1.0],

@@ -25,7 +25,7 @@ class RenderSettings:
     """Every knob of a render; the defaults are 3DGS-compatible (see docs/rendering_model.md)."""
 
     method: str = "kbuffer"
-    k: int = 64
+    k: int = 256
     alpha_min: float = 1 / 255
     alpha_max: float = 0.99
     transmittance_min: float = 1e-4

@@ -100,8 +100,8 @@ private:
     // Sorts the hits, keeping those of an earlier sort (a cut's scan) in order. For the few dozen hits of a pass
     // an insertion sort beats std::sort although they come in far from sorted (on the seal 26 new hits a sort,
     // shifted 17 places each on average): its loop mispredicts about once per hit, a quicksort's partitions on
-    // every other compare (5% of the render). Beyond 128 hits (2k at the default k = 64) its quadratic cost
-    // would take over.
+    // every other compare (5% of the render). Beyond 128 hits (a pass of the default k = 256 holds up to 512)
+    // its quadratic cost would take over.
     void sort_hits() {
         constexpr size_t kInsertionSortMax = 128;
         if (hits_.size() > kInsertionSortMax) {

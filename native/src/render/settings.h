@@ -9,7 +9,7 @@ enum class ShView { ray, center };
 
 struct RenderSettings {
     Method method = Method::kbuffer;
-    int k = 64;
+    int k = 256;
     float alpha_min = 1.0f / 255.0f;
     float alpha_max = 0.99f;
     float transmittance_min = 1e-4f;
