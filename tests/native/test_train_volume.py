@@ -134,9 +134,29 @@ def volume_trained():
     views = synthetic_views(method="volume")
     trainer = Trainer(views, synthetic_config(method="volume", iterations=400, densify_until=300))
     assert trainer.settings.method == "volume" and trainer.settings.volume_beta == pytest.approx(
-        44 / 2, rel=0.01)  # steps of two pixel footprints: the views' focal length is 44 pixels
+        44 / trainer.config.volume_step_pixels, rel=0.01)  # in pixel footprints: the views' focal length is 44 pixels
     trainer.run()
     return trainer, views
+
+
+def test_volume_step_refines_over_the_schedule(volume_trained):
+    """volume_step_pixels footprints at the start, volume_step_pixels_final at the end, geometrically in between;
+    a volume_beta the caller sets stays as set, and kbuffer has no step."""
+    trainer, views = volume_trained
+    focal, first, final = 44, trainer.config.volume_step_pixels, trainer.config.volume_step_pixels_final
+    assert final < first
+    betas, end = [], trainer.iteration
+    for iteration in (0, (trainer.config.iterations - 1) // 2, trainer.config.iterations - 1):
+        trainer.iteration = iteration
+        betas.append(trainer.settings.volume_beta)
+    trainer.iteration = end
+    assert betas == pytest.approx([focal / first, focal / np.sqrt(first * final), focal / final], rel=0.02)
+    fixed = Trainer(views, synthetic_config(method="volume", render={"volume_beta": 300.0}))
+    fixed.iteration = fixed.config.iterations - 1
+    assert fixed.settings.volume_beta == 300.0
+    kbuffer = Trainer(views, synthetic_config())
+    kbuffer.iteration = kbuffer.config.iterations - 1
+    assert kbuffer.settings == kbuffer.config.render_settings()
 
 
 def test_volume_training_recovers_a_known_scene(volume_trained):

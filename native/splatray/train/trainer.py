@@ -75,16 +75,19 @@ class TrainConfig:
     threads: int = 0
     render: dict = field(default_factory=dict)  # RenderSettings overrides (k, alpha_min, ...)
     # volume: the march's step at distance t spans this many pixel footprints (volume_beta = the views' focal
-    # length in pixels over it), unless render sets volume_beta
+    # length in pixels over it), decaying exponentially from the first to the final over the schedule, unless
+    # render sets volume_beta
     volume_step_pixels: float = 2.0
+    volume_step_pixels_final: float = 0.5
 
     def __post_init__(self) -> None:
         if self.method not in DIFFERENTIABLE_METHODS:
             raise ValueError(f"train: method '{self.method}' is not one of {DIFFERENTIABLE_METHODS}")
         if self.iterations < 1 or self.budget < 1 or self.initial_count < 1:
             raise ValueError("train: iterations, budget and initial_count must be at least 1")
-        if not self.volume_step_pixels > 0:
-            raise ValueError(f"train: volume_step_pixels {self.volume_step_pixels} must be positive")
+        for name in ("volume_step_pixels", "volume_step_pixels_final"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"train: {name} {getattr(self, name)} must be positive")
         if not 0 <= self.sh_degree <= 3:
             raise ValueError(f"train: sh_degree {self.sh_degree} is not in 0..3")
         for name in ("lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations", "lr_opacity_logits",
@@ -118,9 +121,14 @@ def schedule_progress(config: TrainConfig, iteration: int, seconds: float) -> fl
     return min(1.0, progress)
 
 
+def exponential_schedule(initial: float, final: float, progress: float) -> float:
+    """From initial at progress 0 to final at 1, by a constant factor per unit of progress."""
+    return math.exp((1 - progress) * math.log(initial) + progress * math.log(final))
+
+
 def means_learning_rate(config: TrainConfig, progress: float) -> float:
-    """The means' learning rate (times the scene extent): exponential decay from initial to final."""
-    return math.exp((1 - progress) * math.log(config.lr_means_initial) + progress * math.log(config.lr_means_final))
+    """The means' learning rate (times the scene extent)."""
+    return exponential_schedule(config.lr_means_initial, config.lr_means_final, progress)
 
 
 def scene_frame(views: list[View]) -> tuple[np.ndarray, float]:
@@ -184,14 +192,8 @@ class Trainer:
             raise ValueError("train: no training views")
         self.views, self.config = views, config
         self.background = np.asarray(config.background, np.float32)
-        self.settings = config.render_settings()
-        if config.method == "volume" and "volume_beta" not in config.render:
-            # The step t / beta is then the footprint of volume_step_pixels pixels at t: the march resolves depth
-            # about as finely as the views resolve the image. Each Gaussian's optical depth over a step is exact
-            # whatever its length; a step only mixes the colours within it regardless of their order, and
-            # finer steps cost time in proportion (docs/training.md measures both).
-            focal = float(np.median([focal_length_pixels(v.camera) for v in views]))
-            self.settings = dataclasses.replace(self.settings, volume_beta=focal / config.volume_step_pixels)
+        self.base_settings = config.render_settings()
+        self.focal_length_pixels = float(np.median([focal_length_pixels(v.camera) for v in views]))
         self.rng = np.random.default_rng(config.seed)
         centre, distance = scene_frame(views)
         if points is not None and len(points):
@@ -210,9 +212,25 @@ class Trainer:
     def active_sh_degree(self) -> int:
         return min(self.config.sh_degree, self.iteration // self.config.sh_degree_interval)
 
+    def progress(self) -> float:
+        return schedule_progress(self.config, self.iteration, self.seconds)
+
+    @property
+    def settings(self) -> RenderSettings:
+        """The render settings of this iteration. Under volume the march's step t / beta is the footprint of
+        volume_step_pixels pixels at t, then finer: each Gaussian's optical depth over a step is exact whatever
+        its length, but a step mixes the colours within it regardless of their order. Coarse steps suit the
+        first iterations' large Gaussians, where fine ones cost time; once Gaussians are small the march's cost
+        is in the Gaussians, not the steps, and fine steps resolve them (docs/training.md measures both)."""
+        c = self.config
+        if c.method != "volume" or "volume_beta" in c.render:
+            return self.base_settings
+        pixels = exponential_schedule(c.volume_step_pixels, c.volume_step_pixels_final, self.progress())
+        return dataclasses.replace(self.base_settings, volume_beta=self.focal_length_pixels / pixels)
+
     def learning_rates(self) -> dict[str, float | np.ndarray]:
         c = self.config
-        means = means_learning_rate(c, schedule_progress(c, self.iteration, self.seconds))
+        means = means_learning_rate(c, self.progress())
         sh = np.full((1, self.parameters.sh.shape[1], 1), c.lr_sh_dc / c.lr_sh_rest_divisor, np.float32)
         sh[0, 0, 0] = c.lr_sh_dc
         return {"means": means * self.extent, "log_scales": c.lr_log_scales, "rotations": c.lr_rotations,
