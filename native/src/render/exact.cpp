@@ -20,7 +20,7 @@ GaussianSegment trace_exact_ray(const Scene& scene, const Ray& ray, const Render
     const GaussianResponse response{settings.alpha_min, settings.alpha_max};
     Compositor compositor(scene, ray, settings);
     AllHits collector;
-    const GaussianHit before_all{ray.tnear, 0, kInvalidId, kInvalidId};
+    const GaussianHit before_all = GaussianHit::all_up_to(ray.tnear);
     const SurfaceHit surface = scene.bvh().intersect(ray, before_all, response, collector);
     compositor.segment.traversals = 1;
     std::sort(collector.hits.begin(), collector.hits.end(),

@@ -147,7 +147,7 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
     constexpr float kInfinity = std::numeric_limits<float>::infinity();
     struct Lane {
         Lane(const Ray& ray, const RenderSettings& settings)
-            : buffer(settings.k, settings.transmittance_min), after{ray.tnear, 0, kInvalidId, kInvalidId} {}
+            : buffer(settings.k, settings.transmittance_min), after(GaussianHit::all_up_to(ray.tnear)) {}
         KBuffer buffer;
         GaussianHit after;  // every hit up to this one is composited
         float far = 0;      // the far end of the lane's pass
@@ -211,7 +211,7 @@ void traverse_kbuffer(const Scene& scene, const Ray* rays, int count, const Rend
                 packet_end = kInfinity;
             } else {
                 // The pass stopped at the guess, every hit in front of it composited: go on from there.
-                lane.after = GaussianHit{lane.far, 0, kInvalidId, kInvalidId};
+                lane.after = GaussianHit::all_up_to(lane.far);
             }
         }
     }

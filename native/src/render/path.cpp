@@ -124,7 +124,7 @@ float shadow_transmittance(const Scene& scene, Ray ray, const RenderSettings& se
             transmittance *= volume_transmittance(scene, ray, settings, hit);
         } else {
             ShadowHits gaussians;
-            hit = scene.bvh().intersect(ray, GaussianHit{ray.tnear, 0, kInvalidId, kInvalidId}, response, gaussians);
+            hit = scene.bvh().intersect(ray, GaussianHit::all_up_to(ray.tnear), response, gaussians);
             transmittance *= gaussians.transmittance_before(hit.valid() ? hit.t : kInf);
         }
         if (!hit.valid()) return transmittance;

@@ -47,7 +47,7 @@ void trace_stochastic(const Scene& scene, const Ray* rays, int count, const Rend
     SurfaceHit surfaces[kPacketSize];
     for (int i = 0; i < count; ++i) {
         generic[i] = &collectors[i].emplace(rays[i].seed);
-        after[i] = GaussianHit{rays[i].tnear, 0, kInvalidId, kInvalidId};
+        after[i] = GaussianHit::all_up_to(rays[i].tnear);
     }
     scene.bvh().intersect(count, rays, after, response, generic, surfaces);
     for (int i = 0; i < count; ++i) {
@@ -58,7 +58,7 @@ void trace_stochastic(const Scene& scene, const Ray* rays, int count, const Rend
         if (c.found && !(surfaces[i].valid() && surfaces[i].t <= c.nearest.t)) {
             // The accepted Gaussian is opaque for this sample: its colour, all of the pixel.
             Compositor compositor(scene, rays[i], settings);
-            const GaussianHit opaque{c.nearest.t, 1.0f, c.nearest.instance, c.nearest.index};
+            const GaussianHit opaque{c.nearest.index, c.nearest.t, 1.0f, c.nearest.instance};
             compositor.add(opaque);
             segment = compositor.segment;
             segment.traversals = 1;

@@ -351,7 +351,7 @@ private:
     }
 
     SurfaceHit trace(const Ray& part, HitCollector& collector) const {
-        const GaussianHit unused{part.tnear, 0, kInvalidId, kInvalidId};
+        const GaussianHit unused = GaussianHit::all_up_to(part.tnear);
         return scene_.bvh().intersect(part, unused, response_, collector, GaussianQuery::overlap);
     }
 
@@ -400,7 +400,7 @@ void march_volume(const Scene& scene, const Ray* rays, int count, const RenderSe
         Marcher& marcher = marchers[i].emplace(scene, settings, buffers[i]);
         if (!marcher.begin(rays[i], emission, observers ? observers[i] : nullptr, guess)) continue;
         slabs[n] = marcher.open_slab(1.0);
-        unused[n] = GaussianHit{slabs[n].tnear, 0, kInvalidId, kInvalidId};
+        unused[n] = GaussianHit::all_up_to(slabs[n].tnear);
         collectors[n] = &marcher.collector();
         lanes[n++] = i;
     }

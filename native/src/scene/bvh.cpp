@@ -86,13 +86,8 @@ void occluded1(RTCScene scene, TraceContext& context, RTCRay& ray) {
 #endif
 }
 
-// Peak t of the Gaussian's response along o + t d, and log(opacity * response) there.
-inline void gaussian_peak(const Particle& p, float ox, float oy, float oz, float dx, float dy, float dz, float& t,
-                          float& log_alpha) {
-    const RayProfile profile = ray_profile(p, ox, oy, oz, dx, dy, dz);
-    t = float(profile.peak);
-    log_alpha = p.log_opacity - float(0.5 * profile.d2);
-}
+// log(opacity * response) at the peak, d2 there.
+inline float peak_log_alpha(const Particle& p, double d2) { return p.log_opacity - float(0.5 * d2); }
 
 // Alpha of a peak, or false where it is under alpha_min (checked on the log first, to skip most exp calls).
 inline bool peak_alpha(float log_alpha, const GaussianResponse& response, float& alpha) {
@@ -115,11 +110,32 @@ void cloud_bounds(const RTCBoundsFunctionArguments* args) {
     out->upper_x = box.upper.x; out->upper_y = box.upper.y; out->upper_z = box.upper.z;
 }
 
-// The Gaussian callbacks' peak computations vectorise across a packet's rays, compiled for x86-64-v3 and baseline
-// (SPLATRAY_SIMD_CLONES; measured on the seal: 6-9 % of the whole render).
-
-// Up to this many rays reach a callback together; the peaks of all of them are computed in one vectorisable loop.
+// Up to this many rays reach a callback together.
 constexpr unsigned kMaxCallbackRays = 16;
+
+// A Gaussian's profile along each ray of a packet, handed to store(i, profile) for ray i in one loop that
+// vectorises across the rays (compiled for x86-64-v3 and baseline by the callbacks' SPLATRAY_SIMD_CLONES; 6-9 % of
+// a seal render). Returns the number of rays, at most kMaxCallbackRays.
+//
+// Embree lays a packet out field by field, `width` rays each (org_x, org_y, org_z, tnear, dir_x, ...). Read through
+// size_t offsets, each field's rays are contiguous to the compiler (RTCRayN_org_x's unsigned index arithmetic might
+// wrap, which turns each load into an insert, ray by ray: 7 % of a seal render), and for a full packet the loop's
+// length is a constant.
+template <typename Store>
+inline unsigned packet_profiles(const Particle& p, const RTCRayN* rays, unsigned width, Store store) {
+    const float* fields = reinterpret_cast<const float*>(rays);
+    const auto each_ray = [&](size_t stride, size_t count) {
+        for (size_t i = 0; i < count; ++i)
+            store(i, ray_profile(p, fields[i], fields[stride + i], fields[2 * stride + i], fields[4 * stride + i],
+                                 fields[5 * stride + i], fields[6 * stride + i]));
+    };
+    const unsigned count = std::min(width, kMaxCallbackRays);
+    if (width == unsigned(kPacketSize))
+        each_ray(kPacketSize, kPacketSize);
+    else
+        each_ray(width, count);
+    return count;
+}
 
 // Moves ray i's far end in to `pulled_in` if that is nearer (the collector's answer).
 inline void pull_in(const RTCIntersectFunctionNArguments* args, unsigned i, float pulled_in) {
@@ -137,32 +153,28 @@ inline void pull_in(const RTCIntersectFunctionNArguments* args, unsigned i, floa
 // GaussianQuery::overlap: every Gaussian whose bound the ray's interval crosses, reported where the ray enters it.
 SPLATRAY_SIMD_CLONES void cloud_overlap(const RTCIntersectFunctionNArguments* args, TraceContext* context,
                                         const CloudGeometry& geometry, const Particle& p) {
-    const unsigned n = std::min(args->N, kMaxCallbackRays);
     RTCRayN* rays = RTCRayHitN_RayN(args->rayhit, args->N);
     RayProfile profiles[kMaxCallbackRays];
-    for (unsigned i = 0; i < n; ++i)
-        profiles[i] = ray_profile(p, RTCRayN_org_x(rays, args->N, i), RTCRayN_org_y(rays, args->N, i),
-                                  RTCRayN_org_z(rays, args->N, i), RTCRayN_dir_x(rays, args->N, i),
-                                  RTCRayN_dir_y(rays, args->N, i), RTCRayN_dir_z(rays, args->N, i));
+    const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) { profiles[i] = profile; });
     const double radius2 = bound_radius_squared(p.opacity, geometry.alpha_min, geometry.bound_scale);
     for (unsigned i = 0; i < n; ++i) {
         // The bound is [peak - h, peak + h], h² = slack / dd: it crosses (tnear, tfar) where the peak's distance
         // e from the interval is under h, e² dd < slack, tested before any square root (most candidates miss);
         // generously, so that the exact test below alone decides at the bound's ends.
-        const RayProfile& profile = profiles[i];
-        const double slack = radius2 - profile.d2;
+        const double peak = profiles[i].peak, dd = profiles[i].dd;
+        const double slack = radius2 - profiles[i].d2;
         const float tnear = RTCRayN_tnear(rays, args->N, i), tfar = RTCRayN_tfar(rays, args->N, i);
-        const double gap = std::max({double(tnear) - profile.peak, profile.peak - double(tfar), 0.0});
-        if (!args->valid[i] || !(slack >= 0) || !(gap * gap * profile.dd <= slack * (1 + 1e-9))) continue;
-        const double half = std::sqrt(slack / profile.dd), enter = profile.peak - half;
-        if (!(enter < tfar && profile.peak + half > tnear)) continue;  // the exact test, at the bound's ends
+        const double gap = std::max({double(tnear) - peak, peak - double(tfar), 0.0});
+        if (!args->valid[i] || !(slack >= 0) || !(gap * gap * dd <= slack * (1 + 1e-9))) continue;
+        const double half = std::sqrt(slack / dd), enter = peak - half;
+        if (!(enter < tfar && peak + half > tnear)) continue;  // the exact test, at the bound's ends
         // tnear exactly where the bound was entered before tnear, strictly after it otherwise (even where the
         // entry rounds to tnear): a gather that starts where the previous one ended tells the Gaussians it had.
         const float t_enter =
             enter < double(tnear) ? tnear
                                   : std::max(float(enter), std::nextafter(tnear, std::numeric_limits<float>::infinity()));
         const float alpha = std::min(context->response->alpha_max, p.opacity);
-        const GaussianHit hit{t_enter, alpha, args->context->instID[0], args->primID};
+        const GaussianHit hit{args->primID, t_enter, alpha, args->context->instID[0]};
         pull_in(args, i, context->collectors[RTCRayN_id(rays, args->N, i)]->add(hit, tfar));
     }
 }
@@ -172,13 +184,12 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
     const auto* geometry = static_cast<const CloudGeometry*>(args->geometryUserPtr);
     const Particle& p = geometry->set->particle(args->primID);  // read once for every ray of a packet
     if (context->query == GaussianQuery::overlap) return cloud_overlap(args, context, *geometry, p);
-    const unsigned n = std::min(args->N, kMaxCallbackRays);
     RTCRayN* rays = RTCRayHitN_RayN(args->rayhit, args->N);
     float peaks[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
-    for (unsigned i = 0; i < n; ++i)
-        gaussian_peak(p, RTCRayN_org_x(rays, args->N, i), RTCRayN_org_y(rays, args->N, i),
-                      RTCRayN_org_z(rays, args->N, i), RTCRayN_dir_x(rays, args->N, i),
-                      RTCRayN_dir_y(rays, args->N, i), RTCRayN_dir_z(rays, args->N, i), peaks[i], log_alphas[i]);
+    const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) {
+        peaks[i] = float(profile.peak);
+        log_alphas[i] = peak_log_alpha(p, profile.d2);
+    });
     const GaussianResponse& response = *context->response;
     for (unsigned i = 0; i < n; ++i) {
         float alpha;
@@ -186,7 +197,7 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         const float t = peaks[i];
         const unsigned ray = RTCRayN_id(rays, args->N, i);
         const float tfar = RTCRayN_tfar(rays, args->N, i);
-        const GaussianHit hit{t, alpha, args->context->instID[0], args->primID};
+        const GaussianHit hit{args->primID, t, alpha, args->context->instID[0]};
         // Peaks at or behind the ray's origin never count (and order_key needs positive peaks).
         if (!(t > 0.0f) || !(t <= tfar) || !precedes(context->after[ray], hit)) continue;
         pull_in(args, i, context->collectors[ray]->add(hit, tfar));
@@ -197,17 +208,21 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
     auto* context = reinterpret_cast<TraceContext*>(args->context);
     const auto* geometry = static_cast<const CloudGeometry*>(args->geometryUserPtr);
     const Particle& p = geometry->set->particle(args->primID);
-    const unsigned n = args->N;
     RTCRayN* ray = args->ray;
-    for (unsigned i = 0; i < n; ++i) {
+    const unsigned n = args->N;
+    float peaks[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
+    const unsigned count = packet_profiles(p, ray, n, [&](size_t i, const RayProfile& profile) {
+        peaks[i] = float(profile.peak);
+        log_alphas[i] = peak_log_alpha(p, profile.d2);
+    });
+    for (unsigned i = 0; i < count; ++i) {
         if (!args->valid[i]) continue;
-        float t, log_alpha, alpha;
-        gaussian_peak(p, RTCRayN_org_x(ray, n, i), RTCRayN_org_y(ray, n, i), RTCRayN_org_z(ray, n, i),
-                      RTCRayN_dir_x(ray, n, i), RTCRayN_dir_y(ray, n, i), RTCRayN_dir_z(ray, n, i), t, log_alpha);
+        const float t = peaks[i];
+        float alpha;
         float& tfar = RTCRayN_tfar(ray, n, i);
         // Order does not matter for a product: multiply as met, stop once nothing gets through. Only that stop is
         // a blocking hit: Embree 3 reads it from tfar = -inf, Embree 4 from the valid mask, so both are set.
-        if (peak_alpha(log_alpha, *context->response, alpha) && t > RTCRayN_tnear(ray, n, i) && t < tfar)
+        if (peak_alpha(log_alphas[i], *context->response, alpha) && t > RTCRayN_tnear(ray, n, i) && t < tfar)
             context->transmittance *= 1.0f - alpha;
         if (context->transmittance < context->transmittance_min)
             tfar = -std::numeric_limits<float>::infinity();

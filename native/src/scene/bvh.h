@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 #include <memory>
@@ -18,20 +19,27 @@ constexpr uint32_t kInvalidId = 0xffffffffu;
 constexpr int kPacketSize = 8;
 
 // A Gaussian met by a ray at its peak response.
+// The index comes first and the peak right after it, so that on a little-endian machine the two read as one
+// 64-bit order key, the peak's bits high: the k-buffer's sorts compare keys without assembling them.
 struct GaussianHit {
+    uint32_t index;
     float t;
     float alpha;
     uint32_t instance;
-    uint32_t index;
+
+    // Precedes every hit peaking beyond t and follows every hit at or before it: where a traversal resumes.
+    static GaussianHit all_up_to(float t) { return GaussianHit{kInvalidId, t, 0, kInvalidId}; }
 };
+static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__ && offsetof(GaussianHit, t) == sizeof(uint32_t),
+              "order_key reads index and t as one little-endian 64-bit integer");
 
 // Hits are ordered by peak, ties broken by index then instance, so that passes never repeat or skip one.
 // Only positive peaks are ever collected (beyond the ray's origin), and positive floats' bits order as integers:
 // one 64-bit compare does what three float and integer compares would, without their branches.
 inline uint64_t order_key(const GaussianHit& h) {
-    uint32_t bits;
-    std::memcpy(&bits, &h.t, sizeof bits);
-    return (uint64_t(bits) << 32) | h.index;
+    uint64_t key;
+    std::memcpy(&key, &h, sizeof key);
+    return key;
 }
 inline bool precedes(const GaussianHit& a, const GaussianHit& b) {
     const uint64_t ka = order_key(a), kb = order_key(b);
