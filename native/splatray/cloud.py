@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _core
+
 SH_C0 = 0.28209479177387814  # band-0 basis constant: colour = 0.5 + SH_C0 * f_dc
 
 # Smallest linear scale kept: below it the covariance is numerically singular in float32.
@@ -32,14 +34,11 @@ def sh_degree_for_count(count: int, source: str = "sh") -> int:
 
 
 def morton_order(points: np.ndarray) -> np.ndarray:
-    """The stable permutation that sorts `points` (N,3) along a 30-bit Morton curve of their bounding box."""
-    lower, upper = points.min(0), points.max(0)
-    cells = ((points - lower) / np.maximum(upper - lower, 1e-30) * 1023).astype(np.uint32)
-    codes = np.zeros(len(points), np.uint32)
-    for bit in range(10):
-        for axis in range(3):
-            codes |= ((cells[:, axis] >> bit) & 1) << (3 * bit + axis)
-    return np.argsort(codes, kind="stable")
+    """The stable permutation that sorts `points` (N,3) along a 30-bit Morton curve of their bounding box: the
+    order in which the engine stores a cloud's Gaussians (Scene.add_cloud's spatial_order)."""
+    order = np.empty(len(points), np.uint32)
+    _core.morton_order(np.ascontiguousarray(points, np.float32).reshape(-1, 3), order)
+    return order
 
 
 class DegenerateGaussiansWarning(UserWarning):
@@ -97,17 +96,6 @@ class GaussianCloud:
         """The Gaussians selected by a boolean mask or an index array, in that order."""
         return GaussianCloud(self.means[index], self.scales[index], self.rotations[index],
                              self.opacities[index], self.sh[index], source=self.source)
-
-    def morton_ordered(self) -> "GaussianCloud":
-        """The same Gaussians sorted along a 30-bit Morton curve of their means.
-
-        Neighbours in space become neighbours in memory, so a ray's particle reads hit the cache
-        (bench/bench_render_seal.py measures the gain). Stable: an ordered cloud stays as it is.
-        """
-        if len(self) < 2:
-            return self
-        order = morton_order(self.means)
-        return self if (order == np.arange(len(self))).all() else self.subset(order)
 
     def with_sh_degree(self, degree: int) -> "GaussianCloud":
         """The same Gaussians with SH truncated (or zero-padded) to `degree`."""

@@ -169,15 +169,16 @@ class Scene:
         self._world = World()
         self.names: dict[int, str] = {}  # instance id -> name, for the user's bookkeeping
 
-    def add_cloud(self, cloud: GaussianCloud, matrix=None, name: str | None = None, spatial_order: bool = False,
+    def add_cloud(self, cloud: GaussianCloud, matrix=None, name: str | None = None, spatial_order: bool = True,
                   lit: bool = False) -> int:
         """Places `cloud` with the object-to-world `matrix` (4x4); returns the instance id.
 
         lit: scale each Gaussian's (captured) radiance by the share of the scene's light that reaches its centre
         past the meshes, computed once per frame, so that a mesh placed on a captured floor shadows it.
 
-        spatial_order=True stores the Gaussians along a Morton curve of their means instead of the cloud's order
-        (bench/bench_render_seal.py measures it: no gain at 512x512 with ray packets, so it is off by default).
+        spatial_order stores the Gaussians along a Morton curve of their means (splatray.cloud.morton_order), so
+        that a ray's reads stay in cache: bench/bench_render_seal.py measures it against the cloud's own order
+        (spatial_order=False), which the backward pass of training needs.
         """
         key = id(cloud)
         if key not in self._cloud_prototypes:

@@ -119,9 +119,19 @@ NB_MODULE(_core, m) {
     m.attr("TILE_SIZE") = kTileSize;
     m.attr("EMBREE_VERSION") = SPLATRAY_EMBREE_VERSION;
 
+    m.def(
+        "morton_order",
+        [](Floats3 points, CArray<uint32_t, -1> order) {
+            check_rows(points.shape(0), order.shape(0), "order");
+            const std::vector<uint32_t> sorted = morton_order(points.shape(0), points.data());
+            std::copy(sorted.begin(), sorted.end(), order.data());
+        },
+        "points"_a, "order"_a, nb::call_guard<nb::gil_scoped_release>(),
+        "Writes into order (n,) the stable order of points (n,3) along a 30-bit Morton curve (GaussianSet's).");
+
     nb::class_<GaussianSet>(m, "GaussianSet")
         .def("__init__", &init_gaussian_set, "means"_a, "scales"_a, "rotations"_a, "opacities"_a, "sh"_a,
-             "spatial_order"_a = false)
+             "spatial_order"_a = true)
         .def("__len__", &GaussianSet::size)
         .def_prop_ro("sh_degree", &GaussianSet::sh_degree)
         .def_prop_ro("memory_bytes", &GaussianSet::memory_bytes);

@@ -8,6 +8,7 @@ import pytest
 
 import splatray as sr
 from splatray import _core
+from splatray.cloud import morton_order
 from splatray.imageio import read_image
 
 
@@ -38,6 +39,18 @@ def test_storage_order_is_invisible(donut):
     # Only peaks that round to the same float32 are ordered by storage index: a handful of pixels, slightly.
     difference = np.abs(images[0] - images[1]).max(-1)
     assert (difference > 1e-6).mean() < 0.01 and difference.max() < 1e-3
+
+
+def test_morton_order_is_a_stable_sort_along_the_curve(donut):
+    order = morton_order(donut.means)
+    assert np.array_equal(np.sort(order), np.arange(len(donut)))
+    # The codes, independently: each axis's 10-bit cell of the bounding box, bits interleaved x first.
+    lower, upper = donut.means.min(0), donut.means.max(0)
+    cells = np.clip((donut.means - lower) / (upper - lower) * np.float32(1023), 0, 1023).astype(np.int64)
+    codes = sum(((cells[:, axis] >> bit) & 1) << (3 * bit + axis) for bit in range(10) for axis in range(3))
+    steps = np.diff(codes[order])
+    assert (steps >= 0).all() and (steps > 0).sum() > len(donut) // 4
+    assert (np.diff(order.astype(np.int64))[steps == 0] > 0).all()  # equal codes keep the cloud's order
 
 
 def run_cli(*args):

@@ -127,6 +127,20 @@ def test_gradient_matches_float32_engine_differences(scene, name):
     assert relative_error(getattr(gradients, name), numeric) < FLOAT32_RELATIVE_ERROR
 
 
+def test_backward_refuses_a_reordered_scene(scene):
+    # Gradients go to the hits' storage positions: a scene that stores its Gaussians in Morton order (the
+    # rendering default) would hand them to the wrong parameters.
+    parameters, cam, _, _ = scene
+    render = DifferentiableRender(parameters, RenderSettings(**SMOOTH))
+    rgba = render.forward(cam)
+    reordered = sr.Scene()
+    reordered.add_cloud(parameters.to_cloud())
+    reordered._native.prepare(render.settings.alpha_min, render.settings.bound_scale)
+    render.scene = reordered
+    with pytest.raises(ValueError, match=r"spatial_order=False"):
+        render.backward(cam, rgba, np.ones_like(rgba))
+
+
 def test_rotation_gradient_is_tangent_to_the_quaternion(scene):
     parameters, _, _, gradients = scene
     radial = np.sum(gradients.rotations * parameters.rotations, axis=1)

@@ -50,7 +50,7 @@ class DifferentiableRender:
                              "sh_view 'ray' and a transparent background")
         self.scene = Scene()
         # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept.
-        self.scene.add_cloud(parameters.to_cloud())
+        self.scene.add_cloud(parameters.to_cloud(), spatial_order=False)
         self.scene._native.prepare(self.settings.alpha_min, self.settings.bound_scale)
         self._native_settings = self.settings.native()
 

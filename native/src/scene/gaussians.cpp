@@ -22,35 +22,42 @@ uint32_t spread_bits(uint32_t x) {
     return x;
 }
 
-// The Gaussians' order along a 30-bit Morton curve of their means.
-std::vector<uint32_t> morton_order(size_t n, const float* means) {
+}  // namespace
+
+std::vector<uint32_t> morton_order(size_t n, const float* points) {
     Vec3 lower(INFINITY, INFINITY, INFINITY), upper(-INFINITY, -INFINITY, -INFINITY);
     for (size_t i = 0; i < n; ++i)
         for (int a = 0; a < 3; ++a) {
-            lower[a] = std::min(lower[a], means[3 * i + a]);
-            upper[a] = std::max(upper[a], means[3 * i + a]);
+            lower[a] = std::min(lower[a], points[3 * i + a]);
+            upper[a] = std::max(upper[a], points[3 * i + a]);
         }
-    std::vector<std::pair<uint32_t, uint32_t>> keyed(n);
-    for (size_t i = 0; i < n; ++i) {
-        uint32_t code = 0;
-        for (int a = 0; a < 3; ++a) {
-            const float extent = upper[a] - lower[a];
-            const float unit = extent > 0 ? (means[3 * i + a] - lower[a]) / extent : 0.0f;
-            code |= spread_bits(uint32_t(std::clamp(unit, 0.0f, 1.0f) * 1023.0f)) << a;
+    // Each key holds the code above the index: sorting keys sorts by code, then by index (a stable order).
+    std::vector<uint64_t> keys(n);
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 4096), [&](const tbb::blocked_range<size_t>& range) {
+        for (size_t i = range.begin(); i != range.end(); ++i) {
+            uint64_t code = 0;
+            for (int a = 0; a < 3; ++a) {
+                const float extent = upper[a] - lower[a];
+                const float unit = extent > 0 ? (points[3 * i + a] - lower[a]) / extent : 0.0f;
+                const float cell = unit > 0 ? std::min(unit, 1.0f) * 1023.0f : 0.0f;  // NaN in cell 0
+                code |= uint64_t(spread_bits(uint32_t(cell))) << a;
+            }
+            keys[i] = code << 32 | i;
         }
-        keyed[i] = {code, uint32_t(i)};
-    }
-    tbb::parallel_sort(keyed.begin(), keyed.end());  // by code, then by index: stable
+    });
+    tbb::parallel_sort(keys.begin(), keys.end());
     std::vector<uint32_t> order(n);
-    for (size_t i = 0; i < n; ++i) order[i] = keyed[i].second;
+    for (size_t i = 0; i < n; ++i) order[i] = uint32_t(keys[i]);
     return order;
 }
 
-}  // namespace
-
 GaussianSet::GaussianSet(size_t n, const float* means, const float* scales, const float* rotations,
                          const float* opacities, const float* sh, int sh_degree, bool spatial_order)
-    : particles_(n), extents_(n), sh_(n * 3 * (sh_degree + 1) * (sh_degree + 1)), sh_degree_(sh_degree) {
+    : particles_(n),
+      extents_(n),
+      sh_(n * 3 * (sh_degree + 1) * (sh_degree + 1)),
+      sh_degree_(sh_degree),
+      spatially_ordered_(spatial_order) {
     std::vector<uint32_t> order;
     if (spatial_order) order = morton_order(n, means);
     const size_t sh_floats = 3 * size_t(sh_count());

@@ -26,11 +26,12 @@ struct alignas(64) Particle {
 // Seen through its centre, the sphere of the same volume then absorbs exactly its alpha: optical depth
 // sigma sqrt(2 pi) s = -ln(1 - o), so a 3DGS scene renders as the density field closest to its particles.
 constexpr float kDensityOpacityMax = 0.99f;
+// One logarithm, of optical_depth^3 / (s_x s_y s_z): in double, whose range holds it for any float scales.
 inline float log_peak_density(float opacity, Vec3 scales) {
     const double optical_depth = -std::log1p(-double(std::min(opacity, kDensityOpacityMax)));
-    const double log_volume_scale = (std::log(double(scales.x)) + std::log(double(scales.y)) +
-                                     std::log(double(scales.z))) / 3.0;
-    return float(std::log(optical_depth) - 0.5 * std::log(2.0 * 3.14159265358979323846) - log_volume_scale);
+    const double volume = double(scales.x) * double(scales.y) * double(scales.z);
+    return float(std::log(optical_depth * optical_depth * optical_depth / volume) / 3.0 -
+                 0.5 * std::log(2.0 * 3.14159265358979323846));
 }
 
 // A Gaussian's response along the ray o + t d: exp(-(d2 + dd (t - peak)^2) / 2).
@@ -69,12 +70,14 @@ struct Box {
 class GaussianSet {
 public:
     // Arrays as in DESIGN.md: means (n,3), scales (n,3) linear, rotations (n,4) unit wxyz, opacities (n), sh (n,K,3).
-    // spatial_order stores the Gaussians along a Morton curve of their means (a stable sort: coincident Gaussians
-    // keep the caller's order), so that a ray's reads stay in cache. Everything below is by storage position.
+    // spatial_order stores the Gaussians in morton_order, so that a ray's reads stay in cache (5-10 % of a
+    // render); without it they keep the caller's order. Everything below is by storage position.
     GaussianSet(size_t n, const float* means, const float* scales, const float* rotations, const float* opacities,
-                const float* sh, int sh_degree, bool spatial_order = false);
+                const float* sh, int sh_degree, bool spatial_order = true);
 
     size_t size() const { return particles_.size(); }
+    // Whether storage positions may differ from the caller's indices.
+    bool spatially_ordered() const { return spatially_ordered_; }
     int sh_degree() const { return sh_degree_; }
     int sh_count() const { return (sh_degree_ + 1) * (sh_degree_ + 1); }
     const Particle& particle(size_t i) const { return particles_[i]; }
@@ -90,6 +93,10 @@ private:
     std::vector<Vec3> extents_;  // per particle: half extents along x, y, z of its unit-radius ellipsoid
     std::vector<float> sh_;
     int sh_degree_;
+    bool spatially_ordered_;
 };
+
+// The stable order (coincident points keep theirs) of n points (n,3) along a 30-bit Morton curve of their bounds.
+std::vector<uint32_t> morton_order(size_t n, const float* points);
 
 }  // namespace splatray

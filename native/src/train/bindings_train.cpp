@@ -31,8 +31,12 @@ void check_scene(const Scene& scene, size_t count, const RenderSettings& setting
                                     ") are not the trained cloud's (" + std::to_string(count) + ")");
     for (size_t i = 0; i < scene.instance_count(); ++i) {
         const Instance& instance = scene.instance(uint32_t(i));
-        if (instance.kind == InstanceKind::cloud && instance.prototype != 0)
-            throw std::invalid_argument("backward: the scene must hold one cloud prototype");
+        if (instance.kind != InstanceKind::cloud) continue;
+        if (instance.prototype != 0) throw std::invalid_argument("backward: the scene must hold one cloud prototype");
+        // Gradients go to the hits' storage positions.
+        if (scene.cloud(0).spatially_ordered())
+            throw std::invalid_argument("backward: the scene's cloud must keep the parameters' order "
+                                        "(add_cloud(..., spatial_order=False))");
     }
     if (settings.sh_view != ShView::ray) throw std::invalid_argument("backward: only sh_view 'ray' is differentiable");
     if (settings.spp != 1) throw std::invalid_argument("backward: spp must be 1");
