@@ -191,16 +191,22 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     const GaussianResponse& response = *context->response;
+    // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably).
+    // Peaks at or behind the ray's origin never count (and order_key needs positive peaks).
+    uint32_t candidates = 0;
     for (unsigned i = 0; i < n; ++i) {
-        float alpha;
-        if (!args->valid[i] || !peak_alpha(log_alphas[i], response, alpha)) continue;
-        const float t = peaks[i];
+        const float t = peaks[i], tfar = RTCRayN_tfar(rays, args->N, i);
+        candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) & (t > 0.0f) &
+                               (t <= tfar)) << i;
+    }
+    for (; candidates != 0; candidates &= candidates - 1) {
+        const unsigned i = unsigned(__builtin_ctz(candidates));
+        const float alpha = std::min(response.alpha_max, std::exp(log_alphas[i]));
+        if (!(alpha >= response.alpha_min)) continue;
         const unsigned ray = RTCRayN_id(rays, args->N, i);
-        const float tfar = RTCRayN_tfar(rays, args->N, i);
-        const GaussianHit hit{args->primID, t, alpha, args->context->instID[0]};
-        // Peaks at or behind the ray's origin never count (and order_key needs positive peaks).
-        if (!(t > 0.0f) || !(t <= tfar) || !precedes(context->after[ray], hit)) continue;
-        pull_in(args, i, context->collectors[ray]->add(hit, tfar));
+        const GaussianHit hit{args->primID, peaks[i], alpha, args->context->instID[0]};
+        if (!precedes(context->after[ray], hit)) continue;
+        pull_in(args, i, context->collectors[ray]->add(hit, RTCRayN_tfar(rays, args->N, i)));
     }
 }
 
