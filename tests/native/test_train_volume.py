@@ -160,8 +160,8 @@ def test_volume_step_refines_over_the_schedule(volume_trained):
 
 
 def test_volume_training_recovers_a_known_scene(volume_trained):
-    """Measured: 32.1 dB from 12.7; with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
-    27.8 dB."""
+    """Measured: 32.4 dB from 12.7 (33.0 at 3DGS's log-scale rate, 5e-3; at that rate, with the means',
+    log-scales' or opacity logits' gradients zeroed, 24.6 to 27.8 dB)."""
     trainer, views = volume_trained
     scores = trainer.evaluate(views)
     assert scores["psnr"] >= 30.0, scores

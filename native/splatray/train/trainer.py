@@ -51,7 +51,7 @@ class TrainConfig:
     # Learning rates; the means' decays exponentially from initial to final, both times the scene extent.
     lr_means_initial: float = 1.6e-4
     lr_means_final: float = 1.6e-6
-    lr_log_scales: float = 5e-3
+    lr_log_scales: float = 1e-2         # twice 3DGS's (docs/training.md)
     lr_rotations: float = 1e-3
     lr_opacity_logits: float = 0.05
     lr_sh_dc: float = 2.5e-3
