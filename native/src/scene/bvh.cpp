@@ -89,11 +89,10 @@ void occluded1(RTCScene scene, TraceContext& context, RTCRay& ray) {
 // log(opacity * response) at the peak, d2 there.
 inline float peak_log_alpha(const Particle& p, double d2) { return p.log_opacity - float(0.5 * d2); }
 
-// Alpha of a peak, or false where it is under alpha_min (checked on the log first, to skip most exp calls).
-inline bool peak_alpha(float log_alpha, const GaussianResponse& response, float& alpha) {
-    if (!(log_alpha >= response.log_alpha_min)) return false;
-    alpha = std::min(response.alpha_max, std::exp(log_alpha));  // finite: log_alpha is bounded below
-    return alpha >= response.alpha_min;
+// Alpha of a peak whose log_alpha passed response.log_alpha_min (tested first: most candidates fail it, and then
+// no exp is taken); it may still fall under alpha_min, which the caller tests.
+inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
+    return std::min(response.alpha_max, std::exp(log_alpha));  // finite: log_alpha is bounded below
 }
 
 void cloud_bounds(const RTCBoundsFunctionArguments* args) {
@@ -201,7 +200,7 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
     }
     for (; candidates != 0; candidates &= candidates - 1) {
         const unsigned i = unsigned(__builtin_ctz(candidates));
-        const float alpha = std::min(response.alpha_max, std::exp(log_alphas[i]));
+        const float alpha = peak_alpha(log_alphas[i], response);
         if (!(alpha >= response.alpha_min)) continue;
         const unsigned ray = RTCRayN_id(rays, args->N, i);
         const GaussianHit hit{args->primID, peaks[i], alpha, args->context->instID[0]};
@@ -224,12 +223,14 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
     for (unsigned i = 0; i < count; ++i) {
         if (!args->valid[i]) continue;
         const float t = peaks[i];
-        float alpha;
         float& tfar = RTCRayN_tfar(ray, n, i);
         // Order does not matter for a product: multiply as met, stop once nothing gets through. Only that stop is
         // a blocking hit: Embree 3 reads it from tfar = -inf, Embree 4 from the valid mask, so both are set.
-        if (peak_alpha(log_alphas[i], *context->response, alpha) && t > RTCRayN_tnear(ray, n, i) && t < tfar)
-            context->transmittance *= 1.0f - alpha;
+        const GaussianResponse& response = *context->response;
+        if (log_alphas[i] >= response.log_alpha_min && t > RTCRayN_tnear(ray, n, i) && t < tfar) {
+            const float alpha = peak_alpha(log_alphas[i], response);
+            if (alpha >= response.alpha_min) context->transmittance *= 1.0f - alpha;
+        }
         if (context->transmittance < context->transmittance_min)
             tfar = -std::numeric_limits<float>::infinity();
         else
