@@ -87,8 +87,8 @@ class MitsubaTrainer:
                                                                                 self.seconds))
 
     def sh_learning_rates(self, coefficients: int) -> np.ndarray:
-        per_coefficient = np.full((coefficients, 3), self.config.lr_sh_dc / self.config.lr_sh_rest_divisor)
-        per_coefficient[0] = self.config.lr_sh_dc
+        per_coefficient = np.full((coefficients, 3), self.config.sh_dc_rate() / self.config.lr_sh_rest_divisor)
+        per_coefficient[0] = self.config.sh_dc_rate()
         return np.tile(per_coefficient.ravel(), self.count).astype(np.float32)
 
     def upload(self) -> None:

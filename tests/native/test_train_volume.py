@@ -24,7 +24,7 @@ from splatray.metrics import psnr
 from splatray.render import RenderSettings
 from splatray.train.differentiable import DifferentiableRender
 from splatray.train.parameters import PARAMETER_NAMES
-from splatray.train.trainer import Trainer
+from splatray.train.trainer import SH_DC_RATES, Trainer
 
 from test_train_gradients import (Float64Cloud, analytic_gradients, camera, engine_loss, finite_difference,
                                   gradient_scene, random_parameters, relative_error)
@@ -94,11 +94,11 @@ def test_gradient_matches_float32_engine_differences(sh1_scene, name):
 
 
 def test_clamped_density_passes_no_opacity_gradient():
-    """Beyond opacity 0.99 the density no longer grows (docs/rendering_model.md): no gradient on that Gaussian's
+    """Beyond opacity 0.9999 the density no longer grows (docs/rendering_model.md): no gradient on that Gaussian's
     opacity logit, while its shape and colour still have theirs."""
     rng = np.random.default_rng(3)
     parameters = random_parameters(rng, 3, sh_degree=0, opacity=(0.4, 0.6))
-    parameters.opacity_logits[0] = 8.0
+    parameters.opacity_logits[0] = 12.0  # opacity 0.999994, past the clamp
     cam = camera(6, 5)
     weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
     gradients = analytic_gradients(parameters, cam, weights, **SMOOTH)
@@ -160,13 +160,14 @@ def test_volume_step_refines_over_the_schedule(volume_trained):
 
 
 def test_volume_training_recovers_a_known_scene(volume_trained):
-    """Measured: 32.4 dB from 12.7 (33.0 at 3DGS's log-scale rate, 5e-3; at that rate, with the means',
-    log-scales' or opacity logits' gradients zeroed, 24.6 to 27.8 dB)."""
+    """Measured: 35.9 dB from 12.7 (32.4 at kbuffer's rate for the colours' band 0, 2.5e-3; earlier, at 3DGS's
+    log-scale rate and the clamp at 0.99, with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
+    27.8 dB)."""
     trainer, views = volume_trained
     scores = trainer.evaluate(views)
-    assert scores["psnr"] >= 30.0, scores
+    assert scores["psnr"] >= 33.0, scores
     assert len(trainer.parameters) <= 1000
-    # The density cannot grow past opacity 0.99, and the optimiser keeps every opacity under it, where the
+    # The density cannot grow past opacity 0.9999, and the optimiser keeps every opacity under it, where the
     # gradient is alive.
     assert trainer.parameters.opacities().max() < sr._core.DENSITY_OPACITY_MAX
 
@@ -191,3 +192,6 @@ def test_train_command_trains_through_the_volume_method(data_dir, tmp_path):
     assert scores["method"] == "volume" and scores["iterations"] == 2
     config = json.loads(np.load(out / "checkpoint.npz")["meta"].tobytes())["config"]
     assert config["method"] == "volume"  # what --resume continues with
+    # and the volume method's own learning rate for the colours, not kbuffer's
+    assert SH_DC_RATES["volume"] != SH_DC_RATES["kbuffer"]
+    assert config["lr_sh_dc"] == pytest.approx(SH_DC_RATES["volume"])

@@ -2,7 +2,7 @@
 
 The Gaussians form one density field: Gaussian l adds sigma_l * G_l(x) inside its bounding ellipsoid (Mahalanobis
 radius sqrt(2 ln(o / alpha_min)), the bound every method uses) and nothing outside, with
-sigma_l = density_scale * -ln(1 - min(o, 0.99)) / (sqrt(2 pi) (s_x s_y s_z)^(1/3)). The radiance at x is the
+sigma_l = density_scale * -ln(1 - min(o, 0.9999)) / (sqrt(2 pi) (s_x s_y s_z)^(1/3)). The radiance at x is the
 density-weighted mean of the Gaussians' SH colours (view direction: the ray's). A ray integrates by
 emission-absorption over its clip range:
 
@@ -27,7 +27,7 @@ import numpy as np
 
 from reference import ReferenceImage, clipped_pixel_rays, quaternion_to_matrix, sh_color
 
-DENSITY_OPACITY_MAX = 0.99
+DENSITY_OPACITY_MAX = 0.9999
 
 
 def peak_densities(cloud, density_scale: float = 1.0) -> np.ndarray:

@@ -64,14 +64,15 @@ def add_train_parser(subparsers) -> None:
 
 
 def _config(args) -> TrainConfig:
-    d = TrainConfig()
+    d = TrainConfig(method=args.method)
     return TrainConfig(method=args.method, iterations=args.iterations or d.iterations, budget=args.budget,
                        sh_degree=args.sh_degree, background=tuple(args.background), patch_size=args.patch,
                        seed=args.seed, checkpoint_interval=args.checkpoint_every, threads=args.threads,
                        max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
+                       lr_sh_dc=d.sh_dc_rate() * args.lr_scale,
                        **{name: getattr(d, name) * args.lr_scale for name in (
                            "lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations",
-                           "lr_opacity_logits", "lr_sh_dc")})
+                           "lr_opacity_logits")})
 
 
 class _Stop(Exception):

@@ -37,6 +37,11 @@ class TrainingDiverged(RuntimeError):
     """The loss, a gradient or a parameter became non-finite; nothing non-finite was written."""
 
 
+# The SH band 0's learning rate: 3DGS's through kbuffer, twice it through volume, where it gains and kbuffer loses
+# (docs/training.md: lego's held-out PSNR after 2,000 iterations, volume 25.79 -> 26.05 dB, kbuffer 27.11 -> 27.00).
+SH_DC_RATES = {"kbuffer": 2.5e-3, "volume": 5e-3}
+
+
 @dataclass
 class TrainConfig:
     method: str = "kbuffer"             # the render method trained through: kbuffer or volume
@@ -54,7 +59,7 @@ class TrainConfig:
     lr_log_scales: float = 1e-2         # twice 3DGS's (docs/training.md)
     lr_rotations: float = 1e-3
     lr_opacity_logits: float = 0.05
-    lr_sh_dc: float = 2.5e-3
+    lr_sh_dc: float | None = None      # None: the method's own, SH_DC_RATES (docs/training.md)
     lr_sh_rest_divisor: float = 20.0
     patch_size: int = 64                # train on random square patches of the views (0: whole images)
     ssim_weight: float = 0.2
@@ -92,9 +97,12 @@ class TrainConfig:
             raise ValueError(f"train: sh_degree {self.sh_degree} is not in 0..3")
         for name in ("lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations", "lr_opacity_logits",
                      "lr_sh_dc"):
-            if not getattr(self, name) > 0:
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise ValueError(f"train: {name} must be positive")
         self.background = tuple(float(c) for c in self.background)
+
+    def sh_dc_rate(self) -> float:
+        return SH_DC_RATES[self.method] if self.lr_sh_dc is None else self.lr_sh_dc
 
     def render_settings(self) -> RenderSettings:
         return RenderSettings(method=self.method, threads=self.threads, **self.render)
@@ -231,8 +239,8 @@ class Trainer:
     def learning_rates(self) -> dict[str, float | np.ndarray]:
         c = self.config
         means = means_learning_rate(c, self.progress())
-        sh = np.full((1, self.parameters.sh.shape[1], 1), c.lr_sh_dc / c.lr_sh_rest_divisor, np.float32)
-        sh[0, 0, 0] = c.lr_sh_dc
+        sh = np.full((1, self.parameters.sh.shape[1], 1), c.sh_dc_rate() / c.lr_sh_rest_divisor, np.float32)
+        sh[0, 0, 0] = c.sh_dc_rate()
         return {"means": means * self.extent, "log_scales": c.lr_log_scales, "rotations": c.lr_rotations,
                 "opacity_logits": c.lr_opacity_logits, "sh": sh}
 
@@ -283,7 +291,7 @@ class Trainer:
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is caught just below, by value
             self.adam.step(self.parameters, grads.arrays(), self.learning_rates(), rows=np.flatnonzero(grads.weights))
         if c.method == "volume":
-            # A projected step: past opacity 0.99 a Gaussian's density, and so its opacity gradient, would stall;
+            # A projected step: past opacity 0.9999 a Gaussian's density, and so its opacity gradient, would stall;
             # held just under it, it keeps a gradient that can bring it back down.
             np.minimum(self.parameters.opacity_logits, VOLUME_LOGIT_MAX, out=self.parameters.opacity_logits)
         if not self.parameters.is_finite():

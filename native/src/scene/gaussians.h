@@ -25,7 +25,7 @@ struct alignas(64) Particle {
 // opacity o and scales s: sigma = -ln(1 - min(o, kDensityOpacityMax)) / (sqrt(2 pi) (s_x s_y s_z)^(1/3)).
 // Seen through its centre, the sphere of the same volume then absorbs exactly its alpha: optical depth
 // sigma sqrt(2 pi) s = -ln(1 - o), so a 3DGS scene renders as the density field closest to its particles.
-constexpr float kDensityOpacityMax = 0.99f;
+constexpr float kDensityOpacityMax = 0.9999f;
 // One logarithm, of optical_depth^3 / (s_x s_y s_z): in double, whose range holds it for any float scales.
 inline float log_peak_density(float opacity, Vec3 scales) {
     const double optical_depth = -std::log1p(-double(std::min(opacity, kDensityOpacityMax)));

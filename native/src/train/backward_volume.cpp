@@ -72,7 +72,7 @@ public:
         for (const Sums& sums : tile_sums_) {
             tile_slot_[sums.index] = 0;
             float* slot = gradients + size_t(sums.index) * size_t(stride);
-            // The density σ = density_scale · −ln(1 − min(o, 0.99)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
+            // The density σ = density_scale · −ln(1 − min(o, kDensityOpacityMax)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
             // o = sigmoid(logit): d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the
             // opacity is clamped.
             const ActivatedGaussian gaussian(cloud, sums.index);
