@@ -25,6 +25,8 @@ struct alignas(64) Particle {
 // opacity o and scales s: sigma = -ln(1 - min(o, kDensityOpacityMax)) / (sqrt(2 pi) (s_x s_y s_z)^(1/3)).
 // Seen through its centre, the sphere of the same volume then absorbs exactly its alpha: optical depth
 // sigma sqrt(2 pi) s = -ln(1 - o), so a 3DGS scene renders as the density field closest to its particles.
+// The clamp keeps a file's opacity 1 finite; high, because a flat Gaussian's depth through its thin axis is a fraction
+// of its sphere's, and a lower clamp kept such a disc from ever covering a surface (docs/training.md).
 constexpr float kDensityOpacityMax = 0.9999f;
 // One logarithm, of optical_depth^3 / (s_x s_y s_z): in double, whose range holds it for any float scales.
 inline float log_peak_density(float opacity, Vec3 scales) {
