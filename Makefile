@@ -4,7 +4,6 @@ VENV := .venv
 PY := $(VENV)/bin/python
 NATIVE_SOURCES := $(shell find native -path native/build -prune -o -type f \( -name '*.cpp' -o -name '*.h' -o -name '*.py' -o -name CMakeLists.txt -o -name pyproject.toml \) -print)
 ADDON_SOURCES := __init__.py blender_manifest.toml scripts/build_extension.sh $(shell find addon -name '*.py')
-DATA := ../shared/data
 
 .PHONY: setup test demo bench extension clean
 setup: $(VENV)/.stamp-native
@@ -30,7 +29,7 @@ test: setup dist/.stamp-extension
 # lights) and the Splatray engine renders it headless through the add-on.
 demo: setup
 	mkdir -p out
-	$(PY) demo_files/build_demo.py $(DATA)/splats/seal.splat out/demo.blend
+	$(PY) demo_files/build_demo.py demo_files/seal.splat out/demo.blend
 	$(PY) -m splatray.blender render out/demo.blend --out out
 	@echo "demo image: out/demo_0001.png"
 

@@ -29,7 +29,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import splatray as sr
-from common import DATA_ROOT, DOCS, REPO_ROOT, cpu_load, format_table, machine_info, save_figure, write_json
+from common import DOCS, REPO_ROOT, cpu_load, data_path, format_table, machine_info, save_figure, write_json
 from splatray.datasets import load_nerf_synthetic
 from splatray.metrics import psnr
 from splatray.train.parameters import GaussianParameters
@@ -156,7 +156,7 @@ def main() -> int:
     name = "bench_train_lego" + ("" if args.method == "kbuffer" else f"_{args.method}") + schedule
     seconds = args.minutes * 60
 
-    dataset = DATA_ROOT / "lego_200"
+    dataset = data_path("lego_200")
     train_views, test_views = (load_nerf_synthetic(dataset, split) for split in ("train", "test"))
     config = TrainConfig(method=args.method, iterations=args.iterations, max_seconds=seconds, budget=FLOOR_GAUSSIANS)
     trainer = Trainer(train_views, config)

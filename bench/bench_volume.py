@@ -79,7 +79,7 @@ def main() -> int:
     clouds = {label: trained_scene(file) for label, file in SCENES.items()}
     load = common.cpu_load()
     common.warn_if_busy(load, THREADS)
-    view = load_nerf_synthetic(common.DATA_ROOT / "lego_200", "test")[0]
+    view = load_nerf_synthetic(common.data_path("lego_200"), "test")[0]
     camera = view.camera.with_resolution(size, size)
 
     scenes, rows = {}, []

@@ -20,7 +20,8 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-DATA_ROOT = REPO_ROOT.parent / "shared" / "data"
+# The shared data beside the project, else the copies the tests ship (a subset of it).
+DATA_ROOTS = (REPO_ROOT.parent / "shared" / "data", REPO_ROOT / "tests" / "data")
 DOCS = REPO_ROOT / "docs"
 
 
@@ -38,11 +39,11 @@ def bench_arguments(doc: str, quick_help: str):
 
 
 def data_path(relative: str) -> Path:
-    """A file of the shared test data (read-only, never copied into the project)."""
-    path = DATA_ROOT / relative
-    if not path.is_file():
-        raise FileNotFoundError(f"benchmark data {path} not found (expected beside the project, in ../shared/data)")
-    return path
+    """A file of the benchmark data (read-only): ../shared/data, else tests/data. Missing: one line, and exit."""
+    for root in DATA_ROOTS:
+        if (root / relative).exists():
+            return root / relative
+    raise SystemExit(f"benchmark data '{relative}' not found in ../shared/data nor in tests/data: skipped")
 
 
 # --- timing -----------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 PROJECT = Path(__file__).resolve().parent.parent
-DATA = Path(os.environ.get("SPLATRAY_DATA", PROJECT.parent / "shared" / "data"))
+DATA = Path(os.environ.get("SPLATRAY_DATA", PROJECT / "tests" / "data"))
 SPLATS = DATA / "splats"
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 PROJECT = Path(__file__).resolve().parents[2]
-DATA = Path(os.environ.get("SPLATRAY_DATA", PROJECT.parent / "shared" / "data"))
+DATA = Path(os.environ.get("SPLATRAY_DATA", PROJECT / "tests" / "data"))
 SPLATS = DATA / "splats"
 PACKAGE = "splatray_addon"
 

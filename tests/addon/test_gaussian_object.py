@@ -54,7 +54,7 @@ def test_import_converts_to_blender_axes(bpy_scene, addon, name):
 
 def test_import_keeping_file_axes_is_bit_exact(bpy_scene, addon):
     import bpy
-    path = SPLATS / "sh3_iter7000.ply"
+    path = SPLATS / "sh3_generated.ply"
     obj = import_splats(bpy, path, file_axes="BLENDER")
     cloud = addon.gaussian_object.read_cloud(obj.data)
     assert cloud.sh_degree == 3
@@ -166,14 +166,14 @@ def test_prune_by_opacity_and_size(bpy_scene, addon):
 
 def test_export_import_round_trip(bpy_scene, addon, tmp_path):
     import bpy
-    source = SPLATS / "sh3_iter7000.ply"
+    source = SPLATS / "sh3_generated.ply"
     import_splats(bpy, source)
     first = tmp_path / "first.ply"
     assert bpy.ops.splatray.export_splats(filepath=str(first)) == {"FINISHED"}
     # Written back in the file's own axes.
     assert_clouds_close(sr.load(first), sr.load(source))
     reimported = import_splats(bpy, first)
-    original = bpy.data.objects["sh3_iter7000"]
+    original = bpy.data.objects["sh3_generated"]
     assert_clouds_close(addon.gaussian_object.read_cloud(reimported.data),
                         addon.gaussian_object.read_cloud(original.data))
     # Keeping the file's axes, the round trip is bit for bit.
@@ -206,7 +206,7 @@ def test_export_bakes_the_object_transform(bpy_scene, addon, tmp_path):
 
 
 def test_fast_transform_matches_the_engine(addon):
-    cloud = sr.load(SPLATS / "sh3_iter7000.ply")
+    cloud = sr.load(SPLATS / "sh3_generated.ply")
     angle = 0.7
     c, s = np.cos(angle), np.sin(angle)
     matrix = np.array([[c, -s, 0, 1], [s, c, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]]) @ np.diag([1.5, 1.5, 1.5, 1]) \

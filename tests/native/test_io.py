@@ -22,7 +22,7 @@ FIELDS = ("means", "scales", "rotations", "opacities", "sh")
 # file, Gaussians after sanitizing, SH degree
 SPLAT_FILES = [
     ("donut.ply", 45624, 0),
-    ("sh3_iter7000.ply", 9080, 3),
+    ("sh3_generated.ply", 9080, 3),
     ("guitar.compressed.ply", 90854, 0),
     ("guitar.decoded.ply", 90854, 0),
     ("seal.splat", 101780, 0),
@@ -50,7 +50,7 @@ def splats(data_dir):
 
 @pytest.fixture(scope="module")
 def sh3_cloud(splats):
-    return load(splats / "sh3_iter7000.ply")
+    return load(splats / "sh3_generated.ply")
 
 
 # ---------------------------------------------------------------------------------------------- real files
@@ -137,7 +137,7 @@ def test_compressed_ply_colour_bounds_and_sh_element(splats, tmp_path):
 ])
 def test_ply_variants_load_identically(splats, tmp_path, variant):
     """Big-endian, ASCII, shuffled order with unknown properties, and no normals: the same Gaussians."""
-    source = splats / "sh3_iter7000.ply"
+    source = splats / "sh3_generated.ply"
     rows = np.arange(0, 9080, 31)
     reference, other = tmp_path / "reference.ply", tmp_path / "variant.ply"
     write_ply_variant(source, reference, rows)
@@ -159,10 +159,10 @@ def test_sh_degree_follows_f_rest_count(sh3_cloud, tmp_path):
 
 
 def test_sh_layout_is_channel_major(splats):
-    vertices = plyfile.PlyData.read(splats / "sh3_iter7000.ply")["vertex"].data
-    cloud = load(splats / "sh3_iter7000.ply")
+    vertices = plyfile.PlyData.read(splats / "sh3_generated.ply")["vertex"].data
+    cloud = load(splats / "sh3_generated.ply")
     # f_rest_(15c + k - 1) is coefficient k of channel c
-    assert cloud.sh[5, 4, 2] == vertices["f_rest_32"][5]
+    assert cloud.sh[5, 4, 2] == vertices["f_rest_33"][5]
     assert cloud.sh[5, 15, 0] == vertices["f_rest_14"][5]
     assert cloud.sh[5, 0, 1] == vertices["f_dc_1"][5]
 
@@ -180,7 +180,7 @@ def test_log_and_logit_codes_are_exact_inverses():
     assert np.isfinite(logit_f32(ends)).all() and np.array_equal(sigmoid_f32(logit_f32(ends)), ends)
 
 
-@pytest.mark.parametrize("name", ["donut.ply", "sh3_iter7000.ply", "guitar.decoded.ply"])
+@pytest.mark.parametrize("name", ["donut.ply", "sh3_generated.ply", "guitar.decoded.ply"])
 def test_ply_round_trip_is_bit_exact(splats, tmp_path, name):
     """PLY -> load -> save -> load gives the same float32 arrays, bit for bit.
 
@@ -250,7 +250,7 @@ def test_save_rejects_what_ply_cannot_encode(sh3_cloud, tmp_path):
     bad = sh3_cloud.subset(np.arange(10))
     bad.scales[3, 1] = 0
     bad.means[4, 0] = np.nan
-    with pytest.raises(ValueError, match=r"sh3_iter7000\.ply.*'means' has 1 non-finite.*'scales' has 1 values <= 0"):
+    with pytest.raises(ValueError, match=r"sh3_generated\.ply.*'means' has 1 non-finite.*'scales' has 1 values <= 0"):
         save(bad, tmp_path / "bad.ply")
     with pytest.raises(ValueError, match=r"'\.spz'.*\.ply"):
         save(sh3_cloud, tmp_path / "out.spz")
@@ -280,9 +280,9 @@ def test_truncated_ply_header(splats, tmp_path):
 
 
 def test_ply_header_count_that_lies(splats, tmp_path):
-    path = _copy(splats, tmp_path, "sh3_iter7000.ply")
+    path = _copy(splats, tmp_path, "sh3_generated.ply")
     rewrite_header(path, b"element vertex 9080\n", b"element vertex 9090\n")
-    with pytest.raises(ValueError, match=r"sh3_iter7000\.ply: element 'vertex': the header declares 9090 rows "
+    with pytest.raises(ValueError, match=r"sh3_generated\.ply: element 'vertex': the header declares 9090 rows "
                                          r"but the data ends after 9080"):
         load(path)
 
@@ -305,14 +305,14 @@ def test_truncated_ascii_ply(splats, tmp_path):
 ])
 def test_ply_missing_property(splats, tmp_path, dropped, message):
     path = tmp_path / "missing.ply"
-    write_ply_variant(splats / "sh3_iter7000.ply", path, np.arange(10), drop=[dropped])
+    write_ply_variant(splats / "sh3_generated.ply", path, np.arange(10), drop=[dropped])
     with pytest.raises(ValueError, match=r"missing\.ply: " + message):
         load(path)
 
 
 def test_ply_f_rest_numbering_gap(splats, tmp_path):
     path = tmp_path / "gap.ply"
-    write_ply_variant(splats / "sh3_iter7000.ply", path, np.arange(10), drop=["f_rest_4"],
+    write_ply_variant(splats / "sh3_generated.ply", path, np.arange(10), drop=["f_rest_4"],
                       extra=[("f_rest_45", "<f4")])
     with pytest.raises(ValueError, match=r"gap\.ply: element 'vertex': property 'f_rest_4' is missing"):
         load(path)
@@ -375,7 +375,7 @@ def test_not_a_ply_and_unknown_formats(tmp_path):
 # ---------------------------------------------------------------------------------------------- degenerate
 
 def test_degenerate_gaussians_are_dropped_or_clamped(splats, tmp_path):
-    vertices = plyfile.PlyData.read(splats / "sh3_iter7000.ply")["vertex"].data[:100].copy()
+    vertices = plyfile.PlyData.read(splats / "sh3_generated.ply")["vertex"].data[:100].copy()
     vertices["x"][3] = np.nan                  # dropped: non-finite
     vertices["f_rest_20"][4] = np.inf          # dropped: non-finite
     vertices["scale_2"][5] = 200.0             # exp overflows to inf: dropped
@@ -426,7 +426,7 @@ def _column_agreement(a, b) -> np.ndarray:
 
 
 @pytest.mark.parametrize("version", [2, 3, 4])
-@pytest.mark.parametrize("name", ["donut.ply", "sh3_iter7000.ply"])
+@pytest.mark.parametrize("name", ["donut.ply", "sh3_generated.ply"])
 def test_spz_round_trip_within_quantisation(splats, tmp_path, version, name):
     """Real data through the spec encoder (in RUB) and the reader (back to RDF), within each field's step."""
     original = load(splats / name)

@@ -15,7 +15,7 @@ from splatray.transform import (BLENDER_TO_RDF, RDF_TO_BLENDER, matrices_to_quat
 @pytest.fixture(scope="module")
 def cloud(data_dir) -> GaussianCloud:
     """Real SH degree-3 Gaussians, a few hundred of them."""
-    return load(data_dir / "splats" / "sh3_iter7000.ply").subset(np.arange(0, 9080, 23))
+    return load(data_dir / "splats" / "sh3_generated.ply").subset(np.arange(0, 9080, 23))
 
 
 def random_rotation(seed: int) -> np.ndarray:
@@ -174,5 +174,5 @@ def test_general_affine_applied_then_undone_is_identity_up_to_frame(cloud):
     (np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0.5, 1]]), "not affine"),
 ])
 def test_invalid_matrices_are_rejected(cloud, matrix, message):
-    with pytest.raises(ValueError, match=r"sh3_iter7000\.ply: transform matrix .*" + message):
+    with pytest.raises(ValueError, match=r"sh3_generated\.ply: transform matrix .*" + message):
         transform_cloud(cloud, matrix)

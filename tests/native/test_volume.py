@@ -22,7 +22,7 @@ from volume_reference import peak_densities, render_volume_reference
 VOLUME_DB = 45.0      # the engine at default settings against the converged reference
 CONVERGED_DB = 70.0   # the reference against itself at half the step
 W, H = 40, 30
-SEAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "splats" / "seal.splat"
+SEAL = Path(__file__).resolve().parents[1] / "data" / "splats" / "seal.splat"
 
 
 def look(eye, target=(0.0, 0.1, 0.0), width: int = W, height: int = H, projection: str = "perspective"):
