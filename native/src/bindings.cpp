@@ -174,6 +174,9 @@ NB_MODULE(_core, m) {
             return s.add_instance(kind == "cloud" ? InstanceKind::cloud : InstanceKind::mesh, prototype, matrix.data(),
                                   lit);
         }, "kind"_a, "prototype"_a, "matrix"_a, "lit"_a = false)
+        .def("set_instance_matrix", [](Scene& s, uint32_t instance, Matrix4 matrix) {
+            s.set_instance_matrix(instance, matrix.data());
+        }, "instance"_a, "matrix"_a)
         .def("prepare", [](Scene& s, float alpha_min, float bound_scale) {
             nb::gil_scoped_release release;
             s.prepare(BoundSettings{alpha_min, bound_scale});

@@ -270,6 +270,7 @@ struct Bvh::Impl {
     RTCScene surfaces = nullptr;  // the mesh instances alone
     std::vector<RTCScene> prototypes;
     std::vector<std::unique_ptr<CloudGeometry>> clouds;
+    std::vector<unsigned> surface_ids;  // per instance: its geometry id in `surfaces`, or kInvalidId
     // The top scene holds only instances, attached in order, so Embree's geometry ids are the instance ids.
 
     void check(const char* what) const {
@@ -332,15 +333,19 @@ uint32_t Bvh::add_mesh_prototype(const float* vertices, size_t vertex_count, con
 
 namespace {
 
-RTCGeometry new_instance(RTCDevice device, RTCScene prototype, const Affine& object_to_world) {
-    RTCGeometry instance = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_INSTANCE);
-    rtcSetGeometryInstancedScene(instance, prototype);
+void set_transform(RTCGeometry instance, const Affine& object_to_world) {
     float xfm[12];  // column-major 3x4
     for (int c = 0; c < 3; ++c)
         for (int r = 0; r < 3; ++r) xfm[3 * c + r] = object_to_world.linear.m[r][c];
     for (int r = 0; r < 3; ++r) xfm[9 + r] = object_to_world.translation[r];
     rtcSetGeometryTransform(instance, 0, RTC_FORMAT_FLOAT3X4_COLUMN_MAJOR, xfm);
     rtcCommitGeometry(instance);
+}
+
+RTCGeometry new_instance(RTCDevice device, RTCScene prototype, const Affine& object_to_world) {
+    RTCGeometry instance = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_INSTANCE);
+    rtcSetGeometryInstancedScene(instance, prototype);
+    set_transform(instance, object_to_world);
     return instance;
 }
 
@@ -351,14 +356,23 @@ uint32_t Bvh::add_instance(uint32_t prototype, const Affine& object_to_world, bo
     RTCGeometry instance = new_instance(impl_->device, scene, object_to_world);
     const unsigned id = rtcAttachGeometry(impl_->top, instance);
     rtcReleaseGeometry(instance);
+    unsigned surface_id = kInvalidId;
     if (surface) {
         // An Embree geometry belongs to one scene: the surfaces-only scene gets its own instance.
         RTCGeometry copy = new_instance(impl_->device, scene, object_to_world);
-        rtcAttachGeometry(impl_->surfaces, copy);
+        surface_id = rtcAttachGeometry(impl_->surfaces, copy);
         rtcReleaseGeometry(copy);
     }
+    impl_->surface_ids.push_back(surface_id);
     impl_->check("adding an instance");
     return id;
+}
+
+void Bvh::set_instance_transform(uint32_t instance, const Affine& object_to_world) {
+    set_transform(rtcGetGeometry(impl_->top, instance), object_to_world);
+    const unsigned surface_id = impl_->surface_ids.at(instance);
+    if (surface_id != kInvalidId) set_transform(rtcGetGeometry(impl_->surfaces, surface_id), object_to_world);
+    impl_->check("moving an instance");
 }
 
 void Bvh::commit() {

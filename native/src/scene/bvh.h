@@ -102,6 +102,8 @@ public:
     // Instance ids are dense, in the order of these calls. Surface instances (meshes) also enter the
     // surfaces-only scene that blocked_by_surfaces() queries.
     uint32_t add_instance(uint32_t prototype, const Affine& object_to_world, bool surface);
+    // Moves an instance; the next commit() rebuilds the top level only.
+    void set_instance_transform(uint32_t instance, const Affine& object_to_world);
     void commit();
 
     // Traces 1..kPacketSize rays together (coherent rays share the BVH walk and each particle read).

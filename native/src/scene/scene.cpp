@@ -30,6 +30,16 @@ Affine inverse(const Affine& a) {
     return inv;
 }
 
+// A row-major 3x4 (or the top of a 4x4) object-to-world matrix.
+Affine affine_from_rows(const float* matrix) {
+    Affine a;
+    for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) a.linear.m[r][c] = matrix[4 * r + c];
+        a.translation[r] = matrix[4 * r + 3];
+    }
+    return a;
+}
+
 }  // namespace
 
 uint32_t Scene::add_cloud(std::shared_ptr<const GaussianSet> cloud) {
@@ -47,19 +57,36 @@ uint32_t Scene::add_mesh(std::shared_ptr<const Mesh> mesh) {
 uint32_t Scene::add_instance(InstanceKind kind, uint32_t prototype, const float* matrix, bool lit) {
     const size_t count = kind == InstanceKind::cloud ? clouds_.size() : meshes_.size();
     if (prototype >= count) throw std::out_of_range("instance of an unknown prototype");
-    Instance instance{kind, prototype, {}, {}, lit && kind == InstanceKind::cloud, {}};
-    for (int r = 0; r < 3; ++r) {
-        for (int c = 0; c < 3; ++c) instance.object_to_world.linear.m[r][c] = matrix[4 * r + c];
-        instance.object_to_world.translation[r] = matrix[4 * r + 3];
-    }
+    Instance instance{kind, prototype, affine_from_rows(matrix), {}, lit && kind == InstanceKind::cloud, {}};
     instance.world_to_object = inverse(instance.object_to_world);
     instances_.push_back(instance);
     bvh_.reset();
     return uint32_t(instances_.size() - 1);
 }
 
+void Scene::set_instance_matrix(uint32_t id, const float* matrix) {
+    if (id >= instances_.size()) throw std::out_of_range("no instance with this id");
+    const Affine object_to_world = affine_from_rows(matrix);
+    const Affine world_to_object = inverse(object_to_world);  // throws before anything changes
+    Instance& instance = instances_[id];
+    instance.object_to_world = object_to_world;
+    instance.world_to_object = world_to_object;
+    if (bvh_) {
+        bvh_->set_instance_transform(id, object_to_world);
+        moved_ = true;
+    }
+}
+
 void Scene::prepare(const BoundSettings& bounds) {
     if (prepared_for(bounds)) return;
+    if (bvh_ && built_for_ == bounds) {
+        // Only instances moved: the prototypes' BVHs stand, the top level is rebuilt.
+        bvh_->commit();
+        moved_ = false;
+        for (Instance& i : instances_)
+            if (i.lit) compute_light_factors(i);
+        return;
+    }
     auto bvh = std::make_unique<Bvh>();
     std::vector<uint32_t> cloud_prototypes, mesh_prototypes;
     for (const auto& c : clouds_) cloud_prototypes.push_back(bvh->add_cloud_prototype(*c, bounds.alpha_min, bounds.bound_scale));
@@ -73,6 +100,7 @@ void Scene::prepare(const BoundSettings& bounds) {
     bvh->commit();
     bvh_ = std::move(bvh);
     built_for_ = bounds;
+    moved_ = false;
     for (Instance& i : instances_)
         if (i.lit) compute_light_factors(i);
 }

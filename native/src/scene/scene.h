@@ -48,10 +48,12 @@ public:
     uint32_t add_mesh(std::shared_ptr<const Mesh> mesh);
     // matrix: row-major 3x4 object-to-world; must be invertible.
     uint32_t add_instance(InstanceKind kind, uint32_t prototype, const float* matrix, bool lit = false);
+    // Moves an instance (matrix as in add_instance): a prepared scene then rebuilds only its top-level BVH.
+    void set_instance_matrix(uint32_t instance, const float* matrix);
 
     // Builds the BVH unless it is current for these bounds.
     void prepare(const BoundSettings& bounds);
-    bool prepared_for(const BoundSettings& bounds) const { return bvh_ && built_for_ == bounds; }
+    bool prepared_for(const BoundSettings& bounds) const { return bvh_ && built_for_ == bounds && !moved_; }
     const Bvh& bvh() const { return *bvh_; }
 
     uint32_t add_material(const Material& material) { materials_.push_back(material); return uint32_t(materials_.size() - 1); }
@@ -96,6 +98,7 @@ private:
     Material default_material_;
     std::unique_ptr<Bvh> bvh_;
     BoundSettings built_for_{-1, -1};
+    bool moved_ = false;  // instances moved since the BVH's top level was built
 };
 
 }  // namespace splatray
