@@ -2,7 +2,7 @@
 
   properties.py        settings per data type (Scene.splatray, ViewLayer.splatray, Mesh.splatray)
   gaussian_object.py   a Gaussian cloud as a mesh with named point attributes, both ways
-  sync.py              depsgraph -> splatray.Scene, with the cloud cache
+  sync/                depsgraph -> splatray.Scene: caches, scene, materials, world, camera
   engine.py            the RenderEngine "SPLATRAY": final render and passes; viewport.py: the viewport render
   operators/           import / export splat files, crop, prune, apply transform
   ui.py                panels

@@ -13,8 +13,6 @@ Passes (all linear, premultiplied where they are colours):
   Alpha           the coverage of Gaussians and surfaces (with an opaque film, from the two masks)
   Gaussian Mask   the Gaussians' alpha in front of the first surface
   Mesh Mask       the surface coverage: the fraction of camera rays that reach a surface
-The two masks need the engine's Image.gaussian_alpha and Image.surface_coverage; an engine without them does not
-offer those passes (masks_supported()).
 """
 
 from __future__ import annotations
@@ -36,14 +34,6 @@ PASS_MESH_MASK = "Mesh Mask"
 MASK_FIELDS = {PASS_GAUSSIAN_MASK: "gaussian_alpha", PASS_MESH_MASK: "surface_coverage"}
 
 
-def masks_supported() -> bool:
-    """Whether the installed engine renders the Gaussian / mesh masks."""
-    import dataclasses
-    from splatray.render import Image
-    names = {f.name for f in dataclasses.fields(Image)}
-    return all(field in names for field in MASK_FIELDS.values())
-
-
 def extra_passes(view_layer) -> list[tuple[str, int, str, str]]:
     """(name, channels, channel ids, type) of the passes beyond Combined and Depth that `view_layer` asks for."""
     passes = []
@@ -52,11 +42,10 @@ def extra_passes(view_layer) -> list[tuple[str, int, str, str]]:
     settings = view_layer.splatray
     if settings.use_pass_alpha:
         passes.append((PASS_ALPHA, 1, "A", "VALUE"))
-    if masks_supported():
-        if settings.use_pass_gaussian_mask:
-            passes.append((PASS_GAUSSIAN_MASK, 1, "A", "VALUE"))
-        if settings.use_pass_mesh_mask:
-            passes.append((PASS_MESH_MASK, 1, "A", "VALUE"))
+    if settings.use_pass_gaussian_mask:
+        passes.append((PASS_GAUSSIAN_MASK, 1, "A", "VALUE"))
+    if settings.use_pass_mesh_mask:
+        passes.append((PASS_MESH_MASK, 1, "A", "VALUE"))
     return passes
 
 

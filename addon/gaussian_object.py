@@ -179,10 +179,11 @@ def import_file(filepath: str, file_axes: str = "RDF", name: str | None = None):
     Raises ValueError / OSError before anything is created when the file cannot be read.
     """
     import splatray as sr
+    from splatray.transform import transform_cloud
 
     cloud = sr.load(filepath)
     if file_axes == "RDF":
-        cloud = transform(cloud, file_to_blender_matrix(file_axes))
+        cloud = transform_cloud(cloud, file_to_blender_matrix(file_axes))
     return new_gaussian_mesh(cloud, name or _object_name(filepath), file_axes, source=os.fspath(filepath))
 
 
@@ -192,51 +193,6 @@ def _object_name(filepath) -> str:
         if name.lower().endswith(suffix):
             return name[: -len(suffix)] or name
     return name
-
-
-def transform(cloud, matrix):
-    """splatray.transform.transform_cloud, with a fast path for rotations times a uniform scale.
-
-    The fast path (axis conversions, rigid object transforms) composes quaternions and rotates each SH band with
-    one matrix product over all Gaussians, in float32 where transform_cloud works per Gaussian in float64: about
-    ten times faster for 1 M Gaussians and equal to it to float32 rounding. Anything else (non-uniform scale,
-    reflections) goes to transform_cloud.
-    """
-    from splatray import GaussianCloud
-    from splatray.sh import band_slice, sh_rotation_matrices
-    from splatray.transform import transform_cloud
-
-    m = np.asarray(matrix, dtype=np.float64)
-    if m.shape != (4, 4) or not np.isfinite(m).all() or not np.array_equal(m[3], [0, 0, 0, 1]):
-        return transform_cloud(cloud, m)  # which raises the engine's ValueError
-    linear = m[:3, :3]
-    u, sigma, vt = np.linalg.svd(linear)
-    rotation = u @ vt
-    scale = float(sigma.mean())
-    if not (scale > 0 and np.abs(sigma - scale).max() <= 1e-6 * scale and np.linalg.det(rotation) > 0):
-        return transform_cloud(cloud, m)
-    means = cloud.means.astype(np.float64) @ linear.T + m[:3, 3]
-    rq = _matrix_to_quaternion(rotation)
-    # Left multiplication by rq as a 4x4 matrix acting on (w, x, y, z) rows.
-    w, x, y, z = rq
-    left = np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-    q = cloud.rotations.astype(np.float64) @ left.T
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 0] < 0] *= -1
-    # All bands in one product: sh (N, K*3) @ kron(B^T, I3), B = blockdiag(1, T_1, .., T_degree).
-    k = cloud.sh.shape[1]
-    blocks = np.eye(k)
-    for band, t in enumerate(sh_rotation_matrices(rotation, cloud.sh_degree), start=1):
-        cols = band_slice(band)
-        blocks[cols, cols] = t
-    mixing = np.kron(blocks.T, np.eye(3)).astype(np.float32)
-    sh = (cloud.sh.reshape(len(cloud), 3 * k) @ mixing).reshape(cloud.sh.shape)
-    return GaussianCloud(means, cloud.scales * np.float32(scale), q, cloud.opacities, sh, source=cloud.source)
-
-
-def _matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    from splatray.transform import matrices_to_quaternions
-    return matrices_to_quaternions(r[None])[0]
 
 
 # ---------------------------------------------------------------------------------------------------- display
@@ -353,6 +309,7 @@ def export_cloud(objects, file_axes: str | None = None):
     (file axes <- world <- object) is the identity is copied bit for bit.
     """
     from splatray import GaussianCloud
+    from splatray.transform import transform_cloud
 
     if not objects:
         raise ValueError("export: no Gaussian object to export")
@@ -363,7 +320,7 @@ def export_cloud(objects, file_axes: str | None = None):
         cloud = read_cloud(obj.data, f"object '{obj.name}'").sanitized()
         matrix = to_file @ world_matrix(obj)
         if not np.allclose(matrix, np.eye(4), rtol=0, atol=1e-12):
-            cloud = transform(cloud, matrix)
+            cloud = transform_cloud(cloud, matrix)
         parts.append(cloud)
     if len(parts) == 1:
         return parts[0]
@@ -375,8 +332,9 @@ def export_cloud(objects, file_axes: str | None = None):
 
 def bake_transform(obj) -> None:
     """Bakes the object's transform into its Gaussians (SH rotated) and resets it to the identity."""
+    from splatray.transform import transform_cloud
     cloud = read_cloud(obj.data, f"object '{obj.name}'").sanitized()
-    cloud = transform(cloud, np.array(obj.matrix_basis, dtype=np.float64))
+    cloud = transform_cloud(cloud, np.array(obj.matrix_basis, dtype=np.float64))
     write_cloud(obj.data, cloud)
     obj.matrix_basis.identity()
 

@@ -108,12 +108,8 @@ class SPLATRAY_PT_passes(_SplatrayPanel, bpy.types.Panel):
         column.prop(view_layer, "use_pass_normal")
         column.prop(view_layer.splatray, "use_pass_alpha")
         column = layout.column(heading="Masks", align=True)
-        from .engine import masks_supported
-        column.enabled = masks_supported()
         column.prop(view_layer.splatray, "use_pass_gaussian_mask")
         column.prop(view_layer.splatray, "use_pass_mesh_mask")
-        if not column.enabled:
-            layout.label(text="The installed engine does not render the masks", icon="INFO")
 
 
 class SPLATRAY_PT_gaussians(bpy.types.Panel):

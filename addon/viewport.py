@@ -1,6 +1,7 @@
 """Viewport rendering (Rendered shading): progressive, low resolution first, in a worker thread.
 
-view_update re-syncs the scene (cheap: clouds are cached) and restarts; view_draw restarts when the view or the
+view_update re-syncs the scene and restarts: clouds and meshes are cached, and when only objects' matrices changed
+the scene of the last sync is kept and its instances moved, so the render rebuilds only the BVH's top level; view_draw restarts when the view or the
 region size changed and draws the latest finished level. Levels render at 1/8, 1/4, 1/2 and full resolution;
 the engine releases the GIL while it traces, so the interface stays responsive, and a restart cancels the running
 level through the render's progress callback. The gpu module is imported here only (drawing needs a window).
@@ -96,7 +97,7 @@ class ViewportRender:
         sync.invalidate_updates(depsgraph)
         self.stop()
         try:
-            self.synced = sync.SceneSync().sync(depsgraph)
+            self.synced = sync.SceneSync().sync(depsgraph, previous=self.synced)
         except Exception as error:  # noqa: BLE001
             self.synced = None
             self.engine.update_stats("", f"Splatray: {error}")

@@ -9,6 +9,9 @@ Measured with Blender as the bpy module and the add-on loaded from this checkout
   display  the viewport's display modifier (a coloured tetrahedron per shown Gaussian) evaluated once
   sync     depsgraph -> splatray.Scene: cold (attributes read from the mesh, sanitized, built into the engine's
            Gaussian set) and after moving the object (the cached set placed again with the new matrix)
+  viewport the viewport's update after moving the seal of the demo scene, until the first pixel (sync, BVH, a
+           1x1 render): the scene of the last update kept and its instance moved (only the BVH's top level is
+           rebuilt) against a new scene built (the code before; every BVH rebuilt); the ratio is old / new.
   render   F12 of demo_files/build_demo.py's scene through the SPLATRAY engine (sync, render, passes delivered,
            EXR written) against sr.render of the same synced scene and camera; the ratio is Blender's overhead.
 Wall seconds, and CPU seconds beside them (on a shared machine the wall clock also measures the neighbours): the
@@ -114,14 +117,45 @@ def build_demo(workdir: Path) -> Path:
     return out
 
 
-def bench_render(addon, percentage: int, workdir: Path) -> list[dict]:
+def bench_viewport_move(addon, demo: Path) -> list[dict]:
     import bpy
-    bpy.ops.wm.open_mainfile(filepath=str(build_demo(workdir)))
+    bpy.ops.wm.open_mainfile(filepath=str(demo))
+    scene = bpy.context.scene
+    seal = next(o for o in scene.objects if addon.gaussian_object.is_gaussian_object(o))
+    options = scene.splatray.engine_settings(preview=True, film_transparent=scene.render.film_transparent)
+    pixel = sr.Camera(np.array(scene.camera.matrix_world, dtype=np.float64), 1, 1, fov_x_deg=40)
+
+    def update(previous):
+        """What ViewportRender.update and its first level do, until the first pixel: sync, then the BVH."""
+        synced = addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get(), previous=previous)
+        sr.render(synced.scene, pixel, **options)
+        return synced
+
+    kept = update(None)
+    rebuilt, moved = [], []
+    for step in range(REPEATS):  # interleaved, so that a busy neighbour inflates both alike
+        seal.location.x += 0.05 if step % 2 == 0 else -0.05
+        _, seconds, cpu = timed_cpu(update, None)
+        rebuilt.append((seconds, cpu))
+        kept, seconds, cpu = timed_cpu(update, kept)
+        assert kept.moved, "the viewport's scene must be moved, not rebuilt, when only a matrix changed"
+        moved.append((seconds, cpu))
+    gaussians = kept.scene.gaussian_count
+    old, new = row("viewport update after a move, scene rebuilt (before)", gaussians, rebuilt), \
+        row("viewport update after a move, instance moved (after)", gaussians, moved)
+    ratio = {"step": "viewport update ratio (before / after, wall)", "gaussians": gaussians,
+             "seconds": old["seconds"] / new["seconds"], "cpu_seconds": old["cpu_seconds"] / new["cpu_seconds"]}
+    return [old, new, ratio]
+
+
+def bench_render(addon, percentage: int, demo: Path) -> list[dict]:
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(demo))
     scene = bpy.context.scene
     scene.render.resolution_percentage = percentage
     scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
     scene.render.image_settings.color_depth = "32"
-    scene.render.filepath = str(workdir / "frame.exr")
+    scene.render.filepath = str(demo.parent / "frame.exr")
     depsgraph = bpy.context.evaluated_depsgraph_get()
     window = addon.sync.frame_window(scene.render)
     camera = addon.sync.sync_camera(scene.camera.evaluated_get(depsgraph), scene.render, window)
@@ -151,7 +185,9 @@ def main() -> int:
     common.warn_if_busy(load, len(__import__("os").sched_getaffinity(0)))
     addon = load_addon()
     with tempfile.TemporaryDirectory() as tmp:
-        rows = bench_import_and_sync(addon, n, Path(tmp)) + bench_render(addon, percentage, Path(tmp))
+        demo = build_demo(Path(tmp))
+        rows = bench_import_and_sync(addon, n, Path(tmp)) + bench_viewport_move(addon, demo) \
+            + bench_render(addon, percentage, demo)
     columns = ["step", "gaussians", "seconds", "cpu_seconds"]
     print(common.format_table(rows, columns))
     info = common.machine_info(packages=("splatray", "numpy", "bpy"))

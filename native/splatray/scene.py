@@ -160,33 +160,44 @@ class World:
         self.color = _color(self.color, "World.color")
 
 
+def gaussian_set(cloud: GaussianCloud, spatial_order: bool = True) -> _core.GaussianSet:
+    """The engine's store of `cloud`'s Gaussians, built once: immutable, so any number of scenes can place it
+    (Scene.add_cloud takes it in place of the cloud) without copying or rebuilding it.
+
+    spatial_order stores the Gaussians along a Morton curve of their means (splatray.cloud.morton_order), so
+    that a ray's reads stay in cache: bench/bench_render_seal.py measures it against the cloud's own order
+    (spatial_order=False), which the backward pass of training needs.
+    """
+    return _core.GaussianSet(cloud.means, cloud.scales, cloud.rotations, cloud.opacities, cloud.sh,
+                             spatial_order=spatial_order)
+
+
 class Scene:
     """Gaussian clouds and meshes, each placed by instances; a cloud added many times is stored once."""
 
     def __init__(self) -> None:
         self._native = _core.Scene()
-        self._cloud_prototypes: dict[int, tuple[GaussianCloud, int]] = {}
+        # id(cloud or set) -> (the object, kept alive so that its id cannot be reused; its prototype).
+        self._cloud_prototypes: dict[int, tuple[object, int]] = {}
         self._world = World()
         self.names: dict[int, str] = {}  # instance id -> name, for the user's bookkeeping
 
-    def add_cloud(self, cloud: GaussianCloud, matrix=None, name: str | None = None, spatial_order: bool = True,
-                  lit: bool = False) -> int:
-        """Places `cloud` with the object-to-world `matrix` (4x4); returns the instance id.
+    def add_cloud(self, cloud: GaussianCloud | _core.GaussianSet, matrix=None, name: str | None = None,
+                  spatial_order: bool = True, lit: bool = False) -> int:
+        """Places `cloud` (a GaussianCloud, or a set that gaussian_set built) with the object-to-world `matrix`
+        (4x4); returns the instance id. The same cloud or set added again is stored once.
 
         lit: scale each Gaussian's (captured) radiance by the share of the scene's light that reaches its centre
         past the meshes, computed once per frame, so that a mesh placed on a captured floor shadows it.
 
-        spatial_order stores the Gaussians along a Morton curve of their means (splatray.cloud.morton_order), so
-        that a ray's reads stay in cache: bench/bench_render_seal.py measures it against the cloud's own order
-        (spatial_order=False), which the backward pass of training needs.
+        spatial_order: see gaussian_set (ignored for a set, which is built already).
         """
         key = id(cloud)
         if key not in self._cloud_prototypes:
-            gaussians = _core.GaussianSet(cloud.means, cloud.scales, cloud.rotations, cloud.opacities, cloud.sh,
-                                          spatial_order=spatial_order)
-            # Keep the cloud alive so that its id cannot be reused by another object.
-            self._cloud_prototypes[key] = (cloud, self._native.add_cloud(gaussians))
-        return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or cloud.source, lit=lit)
+            built = cloud if isinstance(cloud, _core.GaussianSet) else gaussian_set(cloud, spatial_order)
+            self._cloud_prototypes[key] = (cloud, self._native.add_cloud(built))
+        default_name = cloud.source if isinstance(cloud, GaussianCloud) else "cloud"
+        return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or default_name, lit=lit)
 
     def add_mesh(self, vertices, triangles, normals=None, uvs=None, material_ids=None, matrix=None,
                  name: str | None = None) -> int:
@@ -246,6 +257,13 @@ class Scene:
                                          float(world.strength))
         self._world = world
 
+    def set_matrix(self, instance: int, matrix) -> None:
+        """Moves instance `instance` to the object-to-world `matrix` (4x4): the next render rebuilds only the
+        top level of the BVH, not the clouds' and meshes' own."""
+        if not 0 <= instance < self.instance_count:
+            raise ValueError(f"Scene.set_matrix: no instance {instance} (the scene has {self.instance_count})")
+        self._native.set_instance_matrix(instance, _matrix(matrix, f"instance '{self.names[instance]}'"))
+
     def _place(self, kind: str, prototype: int, matrix, name: str, lit: bool = False) -> int:
         instance = self._native.add_instance(kind, prototype, _matrix(matrix, f"{kind} '{name}'"), lit)
         self.names[instance] = name
@@ -254,6 +272,10 @@ class Scene:
     @property
     def material_count(self) -> int:
         return self._native.material_count
+
+    @property
+    def instance_count(self) -> int:
+        return self._native.instance_count
 
     @property
     def gaussian_count(self) -> int:

@@ -94,12 +94,15 @@ def sh_rotation_matrices(rotation, degree: int) -> list[np.ndarray]:
 def rotate_sh(sh, rotation) -> np.ndarray:
     """SH coefficients (N, K, 3) of the colour field rotated by the orthogonal matrix `rotation`, float32."""
     sh = np.asarray(sh, dtype=np.float64)
-    degree = sh_degree_for_count(sh.shape[1])
-    rotated = sh.copy()
-    for band, matrix in enumerate(sh_rotation_matrices(rotation, degree), start=1):
+    count, coefficient_count = sh.shape[0], sh.shape[1]
+    mixing = np.eye(coefficient_count)
+    for band, matrix in enumerate(sh_rotation_matrices(rotation, sh_degree_for_count(coefficient_count)), start=1):
         cols = band_slice(band)
-        rotated[:, cols, :] = np.einsum("ij,njc->nic", matrix, sh[:, cols, :])
-    return rotated.astype(np.float32)
+        mixing[cols, cols] = matrix
+    # Every band in one matrix product over all Gaussians (a per-band einsum is some 20 times slower): rows are
+    # (coefficient, channel) pairs, so each coefficient k of the output is sum_j mixing[k, j] sh[j].
+    flat = sh.reshape(count, 3 * coefficient_count) @ np.kron(mixing.T, np.eye(3))
+    return flat.reshape(sh.shape).astype(np.float32)
 
 
 def _orthogonal_matrix(rotation) -> np.ndarray:

@@ -75,21 +75,34 @@ def transform_cloud(cloud: GaussianCloud, matrix) -> GaussianCloud:
     """
     linear, translation = _affine_parts(matrix, cloud.source)
     orthogonal, stretch = _polar_decomposition(linear)
-    frames = quaternions_to_matrices(cloud.rotations)
     scales = np.asarray(cloud.scales, dtype=np.float64)
-
     uniform = np.trace(stretch) / 3
-    if np.abs(stretch - uniform * np.eye(3)).max() <= _SIMILARITY_TOLERANCE * uniform:
-        new_frames = orthogonal @ frames
-        if np.linalg.det(orthogonal) < 0:
-            new_frames = new_frames @ _FLIP_FIRST_AXIS
+    if np.abs(stretch - uniform * np.eye(3)).max() > _SIMILARITY_TOLERANCE * uniform:
+        frames, new_scales = _decompose_covariances(linear @ quaternions_to_matrices(cloud.rotations)
+                                                    * scales[:, None, :])
+        new_rotations = matrices_to_quaternions(frames)
+    elif np.linalg.det(orthogonal) > 0:
+        # A rotation times a uniform scale (axis conversions, rigid object transforms): the rotation composed
+        # with each Gaussian's quaternion, with no per-Gaussian matrix (several times faster on 1 M Gaussians).
+        new_rotations = _rotate_quaternions(cloud.rotations, orthogonal)
         new_scales = scales * uniform
     else:
-        new_frames, new_scales = _decompose_covariances(linear @ frames * scales[:, None, :])
+        frames = orthogonal @ quaternions_to_matrices(cloud.rotations) @ _FLIP_FIRST_AXIS
+        new_rotations = matrices_to_quaternions(frames)
+        new_scales = scales * uniform
 
     means = np.asarray(cloud.means, dtype=np.float64) @ linear.T + translation
-    return GaussianCloud(means, new_scales, matrices_to_quaternions(new_frames), cloud.opacities,
-                         rotate_sh(cloud.sh, orthogonal), source=cloud.source)
+    return GaussianCloud(means, new_scales, new_rotations, cloud.opacities, rotate_sh(cloud.sh, orthogonal),
+                         source=cloud.source)
+
+
+def _rotate_quaternions(quaternions, rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternions (N,4) (w,x,y,z), w >= 0, of the frames `rotation` @ frame: r * q for each q."""
+    w, x, y, z = matrices_to_quaternions(rotation[None])[0]
+    left = np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])  # r * q as a matrix
+    q = np.asarray(quaternions, dtype=np.float64) @ left.T
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return np.where(q[:, :1] < 0, -q, q)
 
 
 def _affine_parts(matrix, source: str) -> tuple[np.ndarray, np.ndarray]:

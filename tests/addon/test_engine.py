@@ -91,7 +91,7 @@ def test_transforms_and_linked_duplicates(bpy_scene, addon, tmp_path):
     synced = addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get())
     assert synced.stats["gaussian_objects"] == 2
     assert synced.scene.gaussian_count == len(first.data.vertices)  # stored once
-    assert synced.scene._native.instance_count == 2
+    assert synced.scene.instance_count == 2
 
     layers = render(bpy, bpy_scene, tmp_path / "pair.exr")
     fov = math.degrees(2 * math.atan(18 / 50))
@@ -461,10 +461,6 @@ def test_gaussian_and_mesh_masks(bpy_scene, addon, tmp_path):
     view_layer.splatray.use_pass_alpha = True
     bpy_scene.render.film_transparent = False
     layers = render(bpy, bpy_scene, tmp_path / "masks.exr")
-    if not addon.engine.masks_supported():
-        # Until the engine renders them, the passes are not offered rather than written empty.
-        assert "Gaussian Mask" not in layers and "Mesh Mask" not in layers and "Alpha" in layers
-        pytest.skip("the installed engine has no Image.gaussian_alpha / Image.surface_coverage")
     gaussians, surfaces, alpha = layers["Gaussian Mask"][..., 0], layers["Mesh Mask"][..., 0], layers["Alpha"][..., 0]
     seal_only = reference_scene(addon, [obj])
     fov = math.degrees(2 * math.atan(18 / 50))
@@ -548,16 +544,15 @@ def test_render_settings_panels_show_every_setting(bpy_scene, addon):
 
 
 def test_mask_passes_from_the_engine_outputs(bpy_scene, addon, monkeypatch):
-    """How the masks become passes, with the engine's outputs stood in for (they run before the engine has them):
-    registered when asked for, written as they are, and the Alpha of an opaque film made from them."""
+    """How the masks become passes, with the engine's outputs stood in for: registered when asked for, written
+    as they are, and the Alpha of an opaque film made from them."""
     from types import SimpleNamespace
     engine = addon.engine
     view_layer = bpy_scene.view_layers[0]
     view_layer.splatray.use_pass_gaussian_mask = view_layer.splatray.use_pass_mesh_mask = True
-    monkeypatch.setattr(engine, "masks_supported", lambda: True)
     names = [p[0] for p in engine.extra_passes(view_layer)]
     assert "Gaussian Mask" in names and "Mesh Mask" in names
-    monkeypatch.setattr(engine, "masks_supported", lambda: False)
+    view_layer.splatray.use_pass_gaussian_mask = False
     assert "Gaussian Mask" not in [p[0] for p in engine.extra_passes(view_layer)]
     rng = np.random.default_rng(0)
     h, w = 6, 8

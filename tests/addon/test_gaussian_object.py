@@ -205,15 +205,6 @@ def test_export_bakes_the_object_transform(bpy_scene, addon, tmp_path):
     assert_clouds_close(sr.load(out), expected, atol=1e-5)
 
 
-def test_fast_transform_matches_the_engine(addon):
-    cloud = sr.load(SPLATS / "sh3_generated.ply")
-    angle = 0.7
-    c, s = np.cos(angle), np.sin(angle)
-    matrix = np.array([[c, -s, 0, 1], [s, c, 0, 2], [0, 0, 1, 3], [0, 0, 0, 1]]) @ np.diag([1.5, 1.5, 1.5, 1]) \
-        @ np.array(RDF_TO_BLENDER)
-    assert_clouds_close(addon.gaussian_object.transform(cloud, matrix), transform_cloud(cloud, matrix), atol=1e-5)
-
-
 def test_apply_transform_to_gaussians(bpy_scene, addon):
     import bpy
     obj = import_splats(bpy, SPLATS / "donut.ply")

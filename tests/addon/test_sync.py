@@ -105,3 +105,33 @@ def test_gaussian_sets_are_built_once_and_shared_by_every_sync(bpy_scene, addon)
     import splatray as sr
     camera = sr.Camera.framing(addon.gaussian_object.read_cloud(obj.data).means, 24, 16)
     assert sr.render(first.scene, camera).rgba[..., 3].max() > 0.5
+
+
+def test_a_sync_after_a_move_moves_the_previous_scene(bpy_scene, addon):
+    """What the viewport does: given the previous result, a sync where only matrices changed keeps its scene and
+    moves the instances (rendering what a scene built there renders); any other change builds a new scene."""
+    import bpy
+    import splatray as sr
+    assert bpy.ops.splatray.import_splats(filepath=str(SPLATS / "donut.ply")) == {"FINISHED"}
+    donut = bpy.context.active_object
+    box = add_mesh_object(bpy, bpy_scene, location=(0.5, 0.5, 0))
+    bpy_scene.world = bpy.data.worlds.new("world")
+    first = sync(addon, bpy)
+    camera = sr.Camera.look_at((0, -4, 1), (0, 0, 0), (0, 0, 1), 40, 32, 24)
+    before = sr.render(first.scene, camera).rgba
+    donut.location.x += 0.3
+    box.rotation_euler.z = 0.4
+    moved = addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get(), previous=first)
+    assert moved.moved and moved.scene is first.scene and moved.scene.instance_count == 2
+    built = sync(addon, bpy)
+    assert not built.moved and built.scene is not first.scene
+    after = sr.render(moved.scene, camera).rgba
+    np.testing.assert_allclose(after, sr.render(built.scene, camera).rgba, atol=1e-5)
+    assert np.abs(after - before).max() > 0.1
+    # A new object (or a changed material, light or world) is not a move.
+    add_mesh_object(bpy, bpy_scene, "second", location=(-1, 0, 0))
+    again = addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get(), previous=moved)
+    assert not again.moved and again.scene is not moved.scene and again.scene.instance_count == 3
+    background = next(n for n in bpy_scene.world.node_tree.nodes if n.type == "BACKGROUND")
+    background.inputs["Color"].default_value = (0.2, 0.3, 0.4, 1)
+    assert not addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get(), previous=again).moved

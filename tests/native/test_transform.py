@@ -118,7 +118,8 @@ def test_means_and_covariances_are_mapped(cloud, linear):
     np.testing.assert_array_equal(moved.opacities, cloud.opacities)
 
 
-@pytest.mark.parametrize("linear", [SHEAR_AND_STRETCH, np.diag([1.0, -1, 1])], ids=["shear", "mirror"])
+@pytest.mark.parametrize("linear", [random_rotation(5) * 1.5, SHEAR_AND_STRETCH, np.diag([1.0, -1, 1])],
+                         ids=["scaled-rotation", "shear", "mirror"])
 def test_sh_follow_the_orthogonal_factor(cloud, linear):
     """The colour field turns (or mirrors) with Q of A = Q P: seen along Q d after, as along d before."""
     u, _, vt = np.linalg.svd(linear)
@@ -126,6 +127,18 @@ def test_sh_follow_the_orthogonal_factor(cloud, linear):
     moved = transform_cloud(cloud, affine(linear))
     dirs = unit_directions(len(cloud), 3)
     np.testing.assert_allclose(eval_sh(moved.sh, dirs @ orthogonal.T), eval_sh(cloud.sh, dirs), atol=2e-6)
+
+
+def test_similarity_composes_each_frame_with_the_rotation(cloud):
+    """A rotation times a uniform scale (an axis conversion after an object transform) turns each Gaussian's
+    frame by the rotation and multiplies its scales, axes kept in order."""
+    rotation = random_rotation(11)
+    moved = transform_cloud(cloud, affine(rotation * 1.5, [1.0, 2.0, 3.0]) @ RDF_TO_BLENDER)
+    turned = rotation @ RDF_TO_BLENDER[:3, :3]
+    expected = turned @ quaternions_to_matrices(cloud.rotations)
+    np.testing.assert_allclose(quaternions_to_matrices(moved.rotations), expected, atol=1e-6)
+    np.testing.assert_allclose(moved.scales, cloud.scales * 1.5, rtol=1e-6)
+    assert (moved.rotations[:, 0] >= 0).all()
 
 
 def test_rdf_to_blender_axes():
