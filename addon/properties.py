@@ -1,5 +1,5 @@
-"""Settings attached per Blender data type: Scene.splatray, ViewLayer.splatray, Mesh.splatray, and
-Scene.splatray_optimize (the Optimize panel)."""
+"""Settings attached per Blender data type: Scene.splatray, ViewLayer.splatray, Mesh.splatray, PointCloud.splatray
+(native splats) and Scene.splatray_optimize (the Optimize panel)."""
 
 from __future__ import annotations
 
@@ -121,6 +121,14 @@ class SplatrayMeshSettings(bpy.types.PropertyGroup):
     source: StringProperty(name="Source", description="The file the cloud was imported from", subtype="FILE_PATH")
 
 
+class SplatrayPointCloudSettings(bpy.types.PropertyGroup):
+    """Native splats: Blender's own importers keep the file's axes, so nothing is converted unless Splatray's
+    importer says so."""
+    file_axes: EnumProperty(name="File Axes", items=AXES_ITEMS, default="BLENDER",
+                            description="The axis convention of the file the cloud came from (export writes it)")
+    source: StringProperty(name="Source", description="The file the cloud was imported from", subtype="FILE_PATH")
+
+
 class SplatrayOptimizeSettings(bpy.types.PropertyGroup):
     """What the Optimize panel passes to splatray.optimize (the operator's own properties say what each does)."""
 
@@ -135,7 +143,8 @@ class SplatrayOptimizeSettings(bpy.types.PropertyGroup):
     resume: BoolProperty(name="Resume", default=False, description="Continue from the output's checkpoint")
 
 
-CLASSES = (SplatrayRenderSettings, SplatrayViewLayerSettings, SplatrayMeshSettings, SplatrayOptimizeSettings)
+CLASSES = (SplatrayRenderSettings, SplatrayViewLayerSettings, SplatrayMeshSettings, SplatrayPointCloudSettings,
+           SplatrayOptimizeSettings)
 
 
 register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSES)
@@ -146,11 +155,13 @@ def register() -> None:
     bpy.types.Scene.splatray = PointerProperty(type=SplatrayRenderSettings)
     bpy.types.ViewLayer.splatray = PointerProperty(type=SplatrayViewLayerSettings)
     bpy.types.Mesh.splatray = PointerProperty(type=SplatrayMeshSettings)
+    bpy.types.PointCloud.splatray = PointerProperty(type=SplatrayPointCloudSettings)
     bpy.types.Scene.splatray_optimize = PointerProperty(type=SplatrayOptimizeSettings)
 
 
 def unregister() -> None:
     del bpy.types.Scene.splatray_optimize
+    del bpy.types.PointCloud.splatray
     del bpy.types.Mesh.splatray
     del bpy.types.ViewLayer.splatray
     del bpy.types.Scene.splatray

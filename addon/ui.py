@@ -124,21 +124,27 @@ class SPLATRAY_PT_gaussians(bpy.types.Panel):
 
     def draw(self, context):
         layout = split_layout(self.layout)
-        mesh = context.object.data
+        data = context.object.data
         column = layout.column()
-        column.label(text=f"{len(mesh.vertices):,} Gaussians, SH degree {go.sh_coefficient_count(mesh) ** 0.5 - 1:.0f}")
-        column.prop(mesh.splatray, "file_axes")
-        column.prop(mesh.splatray, "source")
+        kind = "native splats" if go.is_native_splats(data) else "mesh cloud"
+        column.label(text=f"{go.point_count(data):,} Gaussians, SH degree "
+                          f"{go.sh_coefficient_count(data) ** 0.5 - 1:.0f} ({kind})")
+        column.prop(data.splatray, "file_axes")
+        column.prop(data.splatray, "source")
         modifier = context.object.modifiers.get(go.DISPLAY_MODIFIER)
         if modifier is not None and modifier.node_group is not None:
             column = layout.column(heading="Viewport Points", align=True)
-            for item in modifier.node_group.interface.items_tree:
-                if getattr(item, "in_out", None) == "INPUT" and item.socket_type == "NodeSocketFloat":
-                    column.prop(modifier, f'["{item.identifier}"]', text=item.name)
+            for name, owner, prop in go.display_inputs(modifier):
+                column.prop(owner, prop, text=name)
         column = layout.column(align=True)
         column.operator(edit.SPLATRAY_OT_crop.bl_idname, icon="MOD_BOOLEAN")
         column.operator(edit.SPLATRAY_OT_prune.bl_idname, icon="TRASH")
         column.operator(edit.SPLATRAY_OT_apply_transform.bl_idname, icon="OBJECT_ORIGIN")
+        if go.native_splats_supported():
+            target = "MESH" if go.is_native_splats(data) else "NATIVE"
+            label = dict((key, name) for key, name, _ in go.REPRESENTATION_ITEMS)[target]
+            column.operator(io_splats.SPLATRAY_OT_convert_splats.bl_idname, text=f"Convert to {label}",
+                            icon="FILE_REFRESH").representation = target
         layout.operator(io_splats.SPLATRAY_OT_export_splats.bl_idname, icon="EXPORT")
 
 

@@ -1,7 +1,7 @@
 """Editing Gaussian clouds: crop to a box or sphere, prune by opacity or size, bake the object transform.
 
-Each works on the selected Gaussian objects in Object Mode and rewrites the mesh once (every point attribute is
-kept for the Gaussians that stay), so it is one undo step however many Gaussians it removes.
+Each works on the selected Gaussian objects (native splats or mesh clouds) in Object Mode and rewrites their data
+once (every point attribute is kept for the Gaussians that stay), so it is one undo step however many Gaussians it removes.
 """
 
 from __future__ import annotations
@@ -66,14 +66,14 @@ class SPLATRAY_OT_crop(_GaussianEdit, bpy.types.Operator):
         to_unit = self.region(context)
         removed = 0
         for obj in gaussian_objects(context):
-            mesh = obj.data
-            points = np.empty(len(mesh.vertices) * 3, np.float32)
-            mesh.attributes["position"].data.foreach_get("vector", points)
+            data = obj.data
+            points = np.empty(go.point_count(data) * 3, np.float32)
+            data.attributes["position"].data.foreach_get("vector", points)
             world = points.reshape(-1, 3).astype(np.float64) @ go.world_matrix(obj)[:3, :3].T \
                 + go.world_matrix(obj)[:3, 3]
             unit = world @ to_unit[:3, :3].T + to_unit[:3, 3]
             inside = (np.abs(unit).max(1) <= 1) if self.shape == "BOX" else (np.linalg.norm(unit, axis=1) <= 1)
-            removed += go.keep_points(mesh, ~inside if self.invert else inside)
+            removed += go.keep_points(data, ~inside if self.invert else inside)
         self.report({"INFO"}, f"Removed {removed:,} Gaussians")
         return {"FINISHED"}
 
@@ -93,23 +93,18 @@ class SPLATRAY_OT_prune(_GaussianEdit, bpy.types.Operator):
     def execute(self, context):
         removed = 0
         for obj in gaussian_objects(context):
-            mesh = obj.data
-            n = len(mesh.vertices)
-            opacity = np.empty(n, np.float32)
-            scales = np.empty(n * 3, np.float32)
             try:
-                mesh.attributes[go.ATTR_OPACITY].data.foreach_get("value", opacity)
-                mesh.attributes[go.ATTR_SCALE].data.foreach_get("vector", scales)
-            except KeyError as error:
-                self.report({"ERROR"}, f"{obj.name}: Gaussian attribute {error} is missing")
+                cloud = go.read_cloud(obj.data, f"object '{obj.name}'")
+            except ValueError as error:
+                self.report({"ERROR"}, str(error))
                 return {"CANCELLED"}
-            size = scales.reshape(-1, 3).max(1)
-            keep = opacity >= self.min_opacity
+            size = cloud.scales.max(1)
+            keep = cloud.opacities >= self.min_opacity
             if self.min_size > 0:
                 keep &= size >= self.min_size
             if self.max_size > 0:
                 keep &= size <= self.max_size
-            removed += go.keep_points(mesh, keep)
+            removed += go.keep_points(obj.data, keep)
         self.report({"INFO"}, f"Removed {removed:,} Gaussians")
         return {"FINISHED"}
 

@@ -12,12 +12,15 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from .. import gaussian_object as go
 
 FILE_GLOB = "*.ply;*.splat;*.spz"
+IMPORT_REPRESENTATION_ITEMS = ((("AUTO", "Automatic", "Native splats where Blender has them (5.3 and later), "
+                                 "else a mesh cloud"),) + go.REPRESENTATION_ITEMS)
 EXPORT_AXES_ITEMS = ((("AUTO", "As Imported", "The axes of the file the first object was imported from"),)
                      + go.AXES_ITEMS)
 
 
 class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
-    """Import Gaussian splat files (3DGS PLY, compressed PLY, .splat, SPZ) as Gaussian objects"""
+    """Import Gaussian splat files (3DGS PLY, compressed PLY, .splat, SPZ) as Gaussian objects: native splats
+    where Blender has them (5.3 and later), else mesh clouds"""
 
     bl_idname = "splatray.import_splats"
     bl_label = "Import Gaussian Splats"
@@ -29,6 +32,8 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
     file_axes: EnumProperty(name="File Axes", items=go.AXES_ITEMS, default="RDF",
                             description="The axis convention of the file: 3DGS / COLMAP files are converted to "
                                         "Blender's Z up (SH rotated too); 'Blender' keeps the file's axes")
+    representation: EnumProperty(name="Representation", items=IMPORT_REPRESENTATION_ITEMS, default="AUTO",
+                                 description="How the Gaussians live in the .blend")
 
     def paths(self) -> list[str]:
         names = [f.name for f in self.files if f.name]
@@ -43,26 +48,26 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
 
     def execute(self, context):
         start = time.perf_counter()
-        meshes = []
+        native = None if self.representation == "AUTO" else self.representation == "NATIVE"
+        imported = []
         try:
             for path in self.paths():
-                meshes.append(go.import_file(path, self.file_axes))
+                imported.append(go.import_file(path, self.file_axes, native=native))
         except (ValueError, OSError) as error:
-            for mesh in meshes:  # nothing of a failed import stays in the file
-                bpy.data.meshes.remove(mesh)
+            for data in imported:  # nothing of a failed import stays in the file
+                go.remove_data(data)
             self.report({"ERROR"}, f"Splatray import failed: {error}")
             return {"CANCELLED"}
         for obj in context.view_layer.objects.selected:
             obj.select_set(False)
         collection = context.collection or context.scene.collection
-        for mesh in meshes:
-            obj = bpy.data.objects.new(mesh.name, mesh)
-            collection.objects.link(obj)
-            go.add_display_modifier(obj)
+        for data in imported:
+            obj = go.new_gaussian_object(data, collection)
             obj.select_set(True)
             context.view_layer.objects.active = obj
-        show_colors_in_solid_mode(context)
-        count = sum(len(m.vertices) for m in meshes)
+        if any(isinstance(data, bpy.types.Mesh) for data in imported):
+            show_colors_in_solid_mode(context)
+        count = sum(go.point_count(data) for data in imported)
         self.report({"INFO"}, f"Imported {count:,} Gaussians in {time.perf_counter() - start:.2f} s")
         return {"FINISHED"}
 
@@ -118,6 +123,39 @@ def export_objects(context) -> list:
     return [active] if go.is_gaussian_object(active) else []
 
 
+class SPLATRAY_OT_convert_splats(bpy.types.Operator):
+    """Convert the selected Gaussian objects between native splats (Blender 5.3's point clouds) and mesh clouds"""
+
+    bl_idname = "splatray.convert_splats"
+    bl_label = "Convert Gaussian Representation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    representation: EnumProperty(name="To", items=go.REPRESENTATION_ITEMS, default="NATIVE")
+
+    @classmethod
+    def poll(cls, context):
+        return context.mode == "OBJECT" and bool(export_objects(context))
+
+    def execute(self, context):
+        native = self.representation == "NATIVE"
+        selected = export_objects(context)
+        active = getattr(context.view_layer.objects.active, "name", None)
+        datablocks = list({o.data.name_full: o.data for o in selected}.values())
+        names = {o.name for o in selected}
+        try:
+            for data in datablocks:
+                for obj in go.convert_representation(data, native):
+                    if obj.name in names:
+                        obj.select_set(True)
+                    if obj.name == active:
+                        context.view_layer.objects.active = obj
+        except ValueError as error:
+            self.report({"ERROR"}, f"Splatray: {error}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Converted {len(datablocks)} Gaussian cloud(s)")
+        return {"FINISHED"}
+
+
 class SPLATRAY_FH_splats(bpy.types.FileHandler):
     """Dropping splat files on the 3D viewport imports them (Blender offers its own PLY importer beside it)."""
 
@@ -139,7 +177,7 @@ def menu_export(self, context):
     self.layout.operator(SPLATRAY_OT_export_splats.bl_idname, text="Gaussian Splats (.ply)")
 
 
-CLASSES = (SPLATRAY_OT_import_splats, SPLATRAY_OT_export_splats, SPLATRAY_FH_splats)
+CLASSES = (SPLATRAY_OT_import_splats, SPLATRAY_OT_export_splats, SPLATRAY_OT_convert_splats, SPLATRAY_FH_splats)
 
 
 register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSES)

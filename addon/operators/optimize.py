@@ -225,11 +225,9 @@ def remove_temporary_files(out: str) -> None:
 
 def import_trained_ply(ply: str, axes: str, name: str, scene_name: str):
     """The trained PLY as a Gaussian object, linked into the scene the job was started from."""
-    mesh = go.import_file(ply, axes, name=name)
+    data = go.import_file(ply, axes, name=name)
     scene = bpy.data.scenes.get(scene_name) or bpy.context.scene
-    obj = bpy.data.objects.new(mesh.name, mesh)
-    scene.collection.objects.link(obj)
-    go.add_display_modifier(obj)  # shown in its colours in Solid mode, as imported clouds are
+    obj = go.new_gaussian_object(data, scene.collection)  # shown as imported clouds are
     view_layer = getattr(bpy.context, "view_layer", None)
     if view_layer is not None and bpy.context.scene == scene:
         for other in view_layer.objects.selected:

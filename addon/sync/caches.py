@@ -1,8 +1,10 @@
 """The caches that make re-syncs cheap: what was read from Blender survives between syncs, so that moving,
 rotating or duplicating objects re-reads and rebuilds nothing.
 
-- CLOUDS: the engine's Gaussian set (splatray.gaussian_set: sanitized, in Morton order) per Gaussian mesh, keyed
-  by the original mesh datablock (its session_uid). Every sync places the same set again with the objects'
+- CLOUDS: the engine's Gaussian set (splatray.gaussian_set: sanitized, in Morton order) per Gaussian datablock,
+  keyed by the original datablock (its session_uid): a mesh cloud's mesh, or native splats that an object shows
+  as they are. Native splats that geometry nodes made or changed are keyed by their object and name, and
+  checked against a checksum of their positions. Every sync places the same set again with the objects'
   matrices; the set is immutable, so the engine shares it between scenes and a cached cloud costs nothing to
   re-send.
 - MESHES: the arrays read from each evaluated mesh (triangle corners, normals, UVs, material slots). A mesh that
@@ -30,46 +32,16 @@ from .. import gaussian_object as go
 
 # ------------------------------------------------------------------------------------------------ cloud cache
 
-@dataclass
-class CloudEntry:
-    signature: tuple
-    gaussians: object          # splatray.gaussian_set(...), or None for an empty cloud
-    count: int
-    warnings: list
-
-
-class CloudCache:
-    """The engine's Gaussian set per mesh datablock, valid until that mesh's geometry changes."""
+class _Cache:
+    """Entries keyed by what they were read from; each names the datablocks (owners) whose updates drop it."""
 
     def __init__(self) -> None:
-        self._entries: dict[int, CloudEntry] = {}
-        self.reads = 0  # how many clouds were read from Blender (tests and benchmarks watch it)
+        self._entries: dict[tuple, object] = {}
+        self.reads = 0  # how many entries were read from Blender (tests and benchmarks watch it)
 
-    @staticmethod
-    def _signature(mesh) -> tuple:
-        return (mesh.name_full, len(mesh.vertices),
-                tuple(sorted((a.name, a.data_type) for a in mesh.attributes if a.domain == "POINT")))
-
-    def get(self, mesh) -> CloudEntry:
-        """The entry of the original mesh `mesh`: its Gaussians sanitized, in its object space."""
-        import splatray as sr
-
-        key = mesh.session_uid
-        signature = self._signature(mesh)
-        entry = self._entries.get(key)
-        if entry is not None and entry.signature == signature:
-            return entry
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            cloud = go.read_cloud(mesh).sanitized()
-        self.reads += 1
-        entry = CloudEntry(signature, sr.gaussian_set(cloud) if len(cloud) else None, len(cloud),
-                           [str(w.message) for w in caught])
-        self._entries[key] = entry
-        return entry
-
-    def invalidate(self, mesh) -> None:
-        self._entries.pop(mesh.session_uid, None)
+    def invalidate(self, owner_uid: int) -> None:
+        for key in [k for k, e in self._entries.items() if owner_uid in e.owners]:
+            del self._entries[key]
 
     def clear(self) -> None:
         self._entries.clear()
@@ -77,6 +49,55 @@ class CloudCache:
     def __len__(self) -> int:
         return len(self._entries)
 
+
+@dataclass
+class CloudEntry:
+    signature: tuple
+    gaussians: object          # splatray.gaussian_set(...), or None for an empty cloud
+    count: int
+    warnings: list
+    owners: frozenset          # session_uids of the datablocks whose updates invalidate it
+
+
+class CloudCache(_Cache):
+    """The engine's Gaussian set per Gaussian datablock, valid until its geometry changes."""
+
+    @staticmethod
+    def _layout(data) -> tuple:
+        return (data.name_full, go.point_count(data),
+                tuple(sorted((a.name, a.data_type) for a in data.attributes if a.domain == "POINT")))
+
+    def get(self, data) -> CloudEntry:
+        """The entry of an original Gaussian datablock: its Gaussians sanitized, in its object space."""
+        return self._entry(("data", data.session_uid), data, self._layout(data), frozenset((data.session_uid,)))
+
+    def get_shown(self, obj) -> CloudEntry:
+        """The entry of the Gaussians that evaluated object `obj` shows: a mesh cloud's original mesh (its
+        display modifier only draws it), native splats as they are, or as geometry nodes made them."""
+        original = obj.original
+        if go.is_gaussian_object(original) and (go.is_gaussian_mesh(original.data) or len(original.modifiers) == 0):
+            return self.get(original.data)
+        data = obj.data
+        positions = np.empty(go.point_count(data) * 3, np.float32)
+        data.attributes["position"].data.foreach_get("vector", positions)
+        owners = {original.session_uid} | ({original.data.session_uid} if original.data is not None else set())
+        return self._entry(("evaluated", original.session_uid, data.name), data,
+                           self._layout(data) + (zlib.crc32(memoryview(positions).cast("B")),), frozenset(owners))
+
+    def _entry(self, key: tuple, data, signature: tuple, owners: frozenset) -> CloudEntry:
+        import splatray as sr
+
+        entry = self._entries.get(key)
+        if entry is not None and entry.signature == signature:
+            return entry
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            cloud = go.read_cloud(data).sanitized()
+        self.reads += 1
+        entry = CloudEntry(signature, sr.gaussian_set(cloud) if len(cloud) else None, len(cloud),
+                           [str(w.message) for w in caught], owners)
+        self._entries[key] = entry
+        return entry
 
 CLOUDS = CloudCache()
 
@@ -127,7 +148,7 @@ class MeshEntry:
     used: int = 0                  # the sync generation that last used it
 
 
-class MeshCache:
+class MeshCache(_Cache):
     """MeshArrays per evaluated mesh, valid until its geometry changes (see the module's docstring).
 
     Evaluated meshes are new datablocks in every depsgraph (a final render builds its own), so the keys are the
@@ -139,9 +160,8 @@ class MeshCache:
     KEEP_GENERATIONS = 2  # entries unused by the last syncs are dropped (animated results leave old ones behind)
 
     def __init__(self) -> None:
-        self._entries: dict[tuple, MeshEntry] = {}
+        super().__init__()
         self.generation = 0
-        self.reads = 0
 
     @staticmethod
     def _counts(mesh) -> tuple:
@@ -189,17 +209,6 @@ class MeshCache:
         for key in [k for k, e in self._entries.items() if e.used <= oldest]:
             del self._entries[key]
 
-    def invalidate(self, owner_uid: int) -> None:
-        for key in [k for k, e in self._entries.items() if owner_uid in e.owners]:
-            del self._entries[key]
-
-    def clear(self) -> None:
-        self._entries.clear()
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-
 MESHES = MeshCache()
 
 
@@ -215,15 +224,12 @@ def invalidate_updates(depsgraph) -> None:
 
 def invalidate_id(datablock) -> None:
     original = getattr(datablock, "original", datablock)
-    if isinstance(original, bpy.types.Object):
-        MESHES.invalidate(original.session_uid)
-        data = original.data
-        if isinstance(data, bpy.types.Mesh):
-            CLOUDS.invalidate(data)
-            MESHES.invalidate(data.session_uid)
-    elif isinstance(original, bpy.types.Mesh):
-        CLOUDS.invalidate(original)
-        MESHES.invalidate(original.session_uid)
+    uids = [original.session_uid]
+    if isinstance(original, bpy.types.Object) and original.data is not None:
+        uids.append(original.data.session_uid)
+    for uid in uids:
+        CLOUDS.invalidate(uid)
+        MESHES.invalidate(uid)
 
 
 @persistent

@@ -106,9 +106,8 @@ class SceneSync:
             if index % 64 == 0 and self.test_break():
                 raise SyncCancelled("cancelled while syncing the scene")
             obj = instance.object
-            original = obj.original
-            if go.is_gaussian_object(original):
-                counts["gaussian_objects"] += self.sync_gaussians(contents, instance, original)
+            if go.is_native_splats(obj.data) or go.is_gaussian_object(obj.original):
+                counts["gaussian_objects"] += self.sync_gaussians(contents, instance)
             elif obj.type == "MESH":
                 counts["meshes"] += self.sync_mesh(contents, instance)
             elif obj.type == "LIGHT":
@@ -145,16 +144,18 @@ class SceneSync:
 
     # One method per kind of Blender data ----------------------------------------------------------------
 
-    def sync_gaussians(self, contents: SceneContents, instance, original) -> int:
-        """Places the cloud of a Gaussian object (the original mesh: Gaussian data is not evaluated)."""
+    def sync_gaussians(self, contents: SceneContents, instance) -> int:
+        """Places the cloud of a Gaussian object: native splats (as evaluated: geometry nodes may make them) or
+        a mesh cloud (its original mesh)."""
         if not _visible_to_camera(instance):
             return 0
-        entry = self.cache.get(original.data)
+        entry = self.cache.get_shown(instance.object)
+        name = instance.object.original.name
         for message in entry.warnings:
-            self.warn_once(f"{original.name}: {message}")
+            self.warn_once(f"{name}: {message}")
         if entry.gaussians is None:
             return 0
-        contents.placements.append(Placement("cloud", entry.gaussians, _matrix(instance.matrix_world), original.name))
+        contents.placements.append(Placement("cloud", entry.gaussians, _matrix(instance.matrix_world), name))
         return 1
 
     def sync_mesh(self, contents: SceneContents, instance) -> int:

@@ -67,4 +67,33 @@ class LayoutRecorder:
         pass
 
     def operator(self, *_args, **_kwargs):
-        pass
+        from types import SimpleNamespace
+        return SimpleNamespace()  # the operator's properties, which a panel may set
+
+
+def framing_camera(bpy, scene, points, width: int, height: int, view_direction=(0.3, 1.0, -0.4), up=(0, 0, 1)):
+    """A Blender camera that sees `points` (world space) as splatray.Camera.framing frames them, and that
+    splatray.Camera (the reference renders' camera; clip range Blender's default)."""
+    import math
+
+    import splatray as sr
+    framed = sr.Camera.framing(points, width, height, fov_x_deg=40.0, view_direction=view_direction, up=up)
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    camera.data.sensor_fit = "HORIZONTAL"
+    camera.data.lens = camera.data.sensor_width / 2 / math.tan(math.radians(40.0) / 2)
+    camera.data.clip_start, camera.data.clip_end = 0.01, 1e5
+    from mathutils import Matrix
+    camera.matrix_world = Matrix(framed.matrix.tolist())
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    bpy.context.view_layer.update()
+    matrix = np.array(camera.matrix_world, dtype=np.float64)
+    return camera, sr.Camera(matrix, width, height, fov_x_deg=40.0, clip_start=0.01, clip_end=1e5)
+
+
+def render_layers(bpy, scene, path) -> dict:
+    """F12 of `scene` written to `path` (a multilayer EXR), read back."""
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return read_exr_layers(path)

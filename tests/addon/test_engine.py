@@ -90,7 +90,7 @@ def test_transforms_and_linked_duplicates(bpy_scene, addon, tmp_path):
     bpy.context.view_layer.update()
     synced = addon.sync.SceneSync().sync(bpy.context.evaluated_depsgraph_get())
     assert synced.stats["gaussian_objects"] == 2
-    assert synced.scene.gaussian_count == len(first.data.vertices)  # stored once
+    assert synced.scene.gaussian_count == addon.gaussian_object.point_count(first.data)  # stored once
     assert synced.scene.instance_count == 2
 
     layers = render(bpy, bpy_scene, tmp_path / "pair.exr")
@@ -114,11 +114,10 @@ def test_moving_an_object_reuses_the_cloud_and_editing_it_does_not(bpy_scene, ad
     moved = render(bpy, bpy_scene, tmp_path / "b.exr")["Combined"]
     assert cache.reads == reads + 1  # nothing re-read
     assert np.abs(moved - first).max() > 0.1  # but it did move
-    # A geometry edit (opacity halved through the attribute) is seen by the next render.
-    opacity = np.empty(len(obj.data.vertices), np.float32)
-    obj.data.attributes["opacity"].data.foreach_get("value", opacity)
-    obj.data.attributes["opacity"].data.foreach_set("value", opacity * 0.5)
-    obj.data.update()
+    # A geometry edit (opacity halved) is seen by the next render.
+    cloud = addon.gaussian_object.read_cloud(obj.data)
+    cloud.opacities *= 0.5
+    addon.gaussian_object.write_cloud(obj.data, cloud)
     faded = render(bpy, bpy_scene, tmp_path / "c.exr")["Combined"]
     assert cache.reads == reads + 2
     assert faded[..., 3].mean() < moved[..., 3].mean() - 0.02
@@ -569,3 +568,43 @@ def test_mask_passes_from_the_engine_outputs(bpy_scene, addon, monkeypatch):
     assert opaque["Alpha"].min() < 0.5  # not the Combined's alpha, which is 1 with an opaque film
     transparent = engine.render_passes(camera, image, film_transparent=True)
     np.testing.assert_array_equal(transparent["Alpha"], rgba[..., 3])
+
+
+FAR_CAMERA_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+import bpy
+from addon_helpers import load_addon
+load_addon().register()
+bpy.ops.wm.read_factory_settings(use_empty=True)
+scene = bpy.context.scene
+scene.render.engine = "SPLATRAY"
+scene.render.resolution_x, scene.render.resolution_y = 16, 12
+bpy.ops.splatray.import_splats(filepath={splat!r})
+camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+scene.collection.objects.link(camera)
+scene.camera = camera
+camera.location = (0.0, -1e19, 0.0)
+camera.rotation_euler = (1.5708, 0.0, 0.0)
+try:
+    bpy.ops.render.render()
+except RuntimeError as error:
+    print("REPORTED:", error)
+camera.location = (0.0, -3.0, 0.0)
+bpy.ops.render.render()
+print("STILL RUNNING")
+"""
+
+
+def test_a_render_that_cannot_run_reports_why_and_leaves_blender_running(tmp_path):
+    """A camera absurdly far away (beyond what Embree can trace): the render fails with the engine's reason and
+    Blender renders the next frame. In a child process, so that an abort fails this test rather than pytest."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = FAR_CAMERA_SCRIPT.format(tests=str(Path(__file__).parent), splat=str(SPLATS / "donut.ply"))
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    reported = [line for line in done.stdout.splitlines() if line.startswith("REPORTED:")]
+    assert len(reported) == 1 and "Splatray" in reported[0] and "camera" in reported[0].lower(), done.stdout[-2000:]
+    assert "STILL RUNNING" in done.stdout

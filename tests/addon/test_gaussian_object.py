@@ -30,6 +30,9 @@ def assert_clouds_equal(a, b):
 
 
 def import_splats(bpy, path, **options):
+    """Splatray's importer, as a mesh cloud (the representation of this module's tests; test_native_splats.py has
+    the native one) unless told otherwise."""
+    options.setdefault("representation", "MESH")
     assert bpy.ops.splatray.import_splats(filepath=str(path), **options) == {"FINISHED"}
     return bpy.context.active_object
 
@@ -82,14 +85,19 @@ def test_gaussians_survive_save_and_reload(bpy_scene, addon, tmp_path):
 def test_bad_file_reports_an_error_and_changes_nothing(bpy_scene, tmp_path, content):
     import bpy
     import_splats(bpy, SPLATS / "seal.splat")
-    before = (set(bpy.data.objects.keys()), set(bpy.data.meshes.keys()), bpy.context.active_object.name)
+
+    def state():
+        return (set(bpy.data.objects.keys()), set(bpy.data.meshes.keys()), set(bpy.data.pointclouds.keys()),
+                bpy.context.active_object.name)
+    before = state()
     bad = tmp_path / "bad.ply"
     bad.write_bytes(content)
-    with pytest.raises(RuntimeError, match="bad.ply"):
-        bpy.ops.splatray.import_splats(filepath=str(bad))
+    for representation in ("AUTO", "MESH"):  # native splats where Blender has them, and mesh clouds
+        with pytest.raises(RuntimeError, match="bad.ply"):
+            bpy.ops.splatray.import_splats(filepath=str(bad), representation=representation)
     with pytest.raises(RuntimeError, match="No such file"):
         bpy.ops.splatray.import_splats(filepath=str(tmp_path / "missing.spz"))
-    assert (set(bpy.data.objects.keys()), set(bpy.data.meshes.keys()), bpy.context.active_object.name) == before
+    assert state() == before
 
 
 def test_a_bad_file_among_several_imports_none(bpy_scene, tmp_path):
@@ -100,7 +108,7 @@ def test_a_bad_file_among_several_imports_none(bpy_scene, tmp_path):
     with pytest.raises(RuntimeError, match="bad.splat"):
         bpy.ops.splatray.import_splats(directory=str(tmp_path) + "/",
                                        files=[{"name": "donut.ply"}, {"name": "bad.splat"}])
-    assert len(bpy.data.meshes) == 0 and len(bpy.data.objects) == 0
+    assert len(bpy.data.meshes) == len(bpy.data.pointclouds) == len(bpy.data.objects) == 0
     assert bpy.ops.splatray.import_splats(directory=str(tmp_path) + "/", files=[{"name": "donut.ply"}]) == \
         {"FINISHED"}
     assert len(bpy.data.objects) == 1
@@ -290,7 +298,6 @@ def test_the_gaussians_panel_shows_the_display_settings(bpy_scene, addon):
     drawn = []
     panel.draw(SimpleNamespace(layout=LayoutRecorder(drawn)), context)
     modifier = obj.modifiers[addon.gaussian_object.DISPLAY_MODIFIER]
-    shown = {name for data, name in drawn if data == modifier}
-    identifiers = {item.identifier for item in modifier.node_group.interface.items_tree
-                   if getattr(item, "in_out", None) == "INPUT" and item.socket_type == "NodeSocketFloat"}
-    assert len(identifiers) == 2 and shown == {f'["{i}"]' for i in identifiers}
+    inputs = addon.gaussian_object.display_inputs(modifier)
+    assert [name for name, _, _ in inputs] == ["Size", "Ratio"]
+    assert all(any(data == owner and name == prop for data, name in drawn) for _, owner, prop in inputs)

@@ -45,7 +45,7 @@ def drive(module, until, timeout=90.0) -> list[float]:
     pytest.fail(f"optimize: still {job.state} ({job.status_text()}) after {timeout} s; log: {job.log[-5:]}")
 
 
-def test_optimize_shows_progress_and_imports_the_result(optimize, bpy_scene, tmp_path):
+def test_optimize_shows_progress_and_imports_the_result(optimize, addon, bpy_scene, tmp_path):
     import bpy
     out = tmp_path / "run"
     assert bpy.ops.splatray.optimize(data=str(HOTDOG), out=str(out), iterations=60, **QUICK) == {"FINISHED"}
@@ -60,10 +60,11 @@ def test_optimize_shows_progress_and_imports_the_result(optimize, bpy_scene, tmp
     assert job.iteration == job.iterations == 60
     scores = json.loads((out / "eval.json").read_text())
     obj = bpy_scene.objects[job.object_name]
-    assert obj.data.splatray.is_gaussians and obj.data.splatray.file_axes == "BLENDER"
-    assert len(obj.data.vertices) == scores["gaussians"] == job.gaussians
-    positions = np.empty(len(obj.data.vertices) * 3, np.float32)
-    obj.data.vertices.foreach_get("co", positions)
+    go = addon.gaussian_object
+    assert go.is_gaussian_object(obj) and obj.data.splatray.file_axes == "BLENDER"
+    assert go.point_count(obj.data) == scores["gaussians"] == job.gaussians
+    positions = np.empty(go.point_count(obj.data) * 3, np.float32)
+    obj.data.attributes["position"].data.foreach_get("vector", positions)
     np.testing.assert_allclose(positions.reshape(-1, 3), sr.load(out / "point_cloud.ply").means, atol=1e-6)
     assert bpy.context.view_layer.objects.active == obj
 

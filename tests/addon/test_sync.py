@@ -100,7 +100,7 @@ def test_gaussian_sets_are_built_once_and_shared_by_every_sync(bpy_scene, addon)
     obj.location.y += 2
     second = sync(addon, bpy)
     assert clouds.reads == reads + 1 and clouds.get(obj.data) is entry
-    assert first.scene.gaussian_count == second.scene.gaussian_count == len(obj.data.vertices)
+    assert first.scene.gaussian_count == second.scene.gaussian_count == addon.gaussian_object.point_count(obj.data)
     # Two scenes share the engine's set: both still render (the first is not broken by the second).
     import splatray as sr
     camera = sr.Camera.framing(addon.gaussian_object.read_cloud(obj.data).means, 24, 16)
