@@ -266,3 +266,20 @@ def test_apply_transform_crop_and_prune_on_blender_imported_splats(go):
     keep = cropped.opacities >= 0.1
     assert 0 < keep.sum() < len(cropped)
     assert_same_gaussians(go.read_cloud(obj.data), cropped.subset(np.flatnonzero(keep)))
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_every_sh_degree_both_ways(go, tmp_path, degree):
+    """SH degrees 1 and 2 (3 and 8 radiance:sh_k attributes): Blender's importer of a PLY of that degree makes what
+    splatray.load reads, and Splatray writes native splats that read back the same."""
+    import bpy
+    cloud = sr.load(SPLATS / "sh3_generated.ply").with_sh_degree(degree)
+    path = tmp_path / f"degree{degree}.ply"
+    sr.save(cloud, path)
+    assert bpy.ops.wm.ply_import(filepath=str(path)) == {"FINISHED"}
+    theirs = bpy.context.active_object.data
+    assert sum(a.name.startswith(go.NATIVE_SH_PREFIX) for a in theirs.attributes) == (degree + 1) ** 2 - 1
+    assert go.sh_coefficient_count(theirs) == (degree + 1) ** 2
+    assert_same_gaussians(go.read_cloud(theirs), sr.load(path))
+    ours = go.new_gaussian_data(sr.load(path), "ours", "BLENDER", native=True)
+    assert_same_gaussians(go.read_cloud(ours), sr.load(path))
