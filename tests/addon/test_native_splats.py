@@ -283,3 +283,36 @@ def test_every_sh_degree_both_ways(go, tmp_path, degree):
     assert_same_gaussians(go.read_cloud(theirs), sr.load(path))
     ours = go.new_gaussian_data(sr.load(path), "ours", "BLENDER", native=True)
     assert_same_gaussians(go.read_cloud(ours), sr.load(path))
+
+
+def test_splats_that_geometry_nodes_output(go, bpy_scene, tmp_path):
+    """A mesh object whose geometry nodes output splats (Object Info of a splat object, moved by Set Position):
+    what they output renders, read again when the nodes change."""
+    import bpy
+    name = "donut.ply"
+    source = blender_import(bpy, name)
+    source.hide_render = True
+    host = bpy.data.objects.new("host", bpy.data.meshes.new("host"))
+    bpy_scene.collection.objects.link(host)
+    group = bpy.data.node_groups.new("moved splats", "GeometryNodeTree")
+    group.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    group.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    info, move = group.nodes.new("GeometryNodeObjectInfo"), group.nodes.new("GeometryNodeSetPosition")
+    info.inputs["Object"].default_value = source
+    move.inputs["Offset"].default_value = (0.0, 0.0, 0.5)
+    group.links.new(info.outputs["Geometry"], move.inputs["Geometry"])
+    group.links.new(move.outputs["Geometry"], group.nodes.new("NodeGroupOutput").inputs["Geometry"])
+    host.modifiers.new("splats", "NODES").node_group = group
+    cloud = sr.load(SPLATS / name).sanitized()
+    offset = np.eye(4)
+    offset[2, 3] = 0.5
+    _, camera = framing_camera(bpy, bpy_scene, world_points(cloud, offset), WIDTH, HEIGHT)
+    reference = sr.Scene()
+    reference.add_cloud(cloud, offset)
+    layers = render_layers(bpy, bpy_scene, tmp_path / "nodes.exr")
+    expected = sr.render(reference, camera)
+    assert expected.rgba[..., 3].max() > 0.9
+    assert psnr(layers["Combined"], expected.rgba) >= MIN_PSNR
+    move.inputs["Offset"].default_value = (0.0, 0.0, 0.6)
+    moved = render_layers(bpy, bpy_scene, tmp_path / "moved.exr")["Combined"]
+    assert psnr(moved, layers["Combined"]) < 35
