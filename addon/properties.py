@@ -6,100 +6,83 @@ from __future__ import annotations
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
+from splatray.settings import SETTINGS, Setting
+
 from .gaussian_object import AXES_ITEMS
 
-METHOD_ITEMS = (
-    ("kbuffer", "K-Buffer", "Ordered hits, k at a time (3DGRT-style): fast and equal to Exact up to rounding"),
-    ("exact", "Exact", "Every hit on the ray, fully sorted: the reference"),
-    ("stochastic", "Stochastic", "Each hit kept with the probability of its alpha, one traversal per sample: "
-     "noisy, converges with samples"),
-    ("volume", "Volume", "The Gaussians as a density field, ray-marched with empty-space skipping and an adaptive "
-     "step (RayGaussX-style)"),
-)
-SH_VIEW_ITEMS = (
-    ("ray", "Ray", "View-dependent colour evaluated along each ray"),
-    ("center", "Centre", "Along the direction from the eye to the Gaussian's centre (the 3DGS rasterizer's "
-     "convention)"),
-)
+# The render settings follow from the engine's table (splatray.settings.SETTINGS: names, defaults, ranges,
+# labels, descriptions) through these explicit maps; tests/native/test_settings.py proves they agree.
+RENAMED = {"spp": "samples"}  # engine setting -> Blender property (Cycles' name)
+# Not shown: Film > Transparent decides the background, Performance > Threads the threads.
+NOT_SHOWN = ("transparent_background", "threads")
+# Blender's display of some settings; adaptive_threshold's default is what the Noise Threshold toggle starts from
+# (the engine's 0 means off, which the toggle says here).
+DISPLAY = {
+    "spp": dict(soft_max=64), "alpha_min": dict(precision=5), "alpha_max": dict(precision=3),
+    "transmittance_min": dict(precision=5), "adaptive_threshold": dict(default=0.01, precision=4),
+    "density_scale": dict(soft_max=10.0), "volume_step_min": dict(precision=4, soft_max=1.0, unit="LENGTH"),
+    "volume_step_max": dict(precision=3, soft_max=10.0, unit="LENGTH"), "volume_beta": dict(soft_max=5000.0),
+}
+ENUM_ITEMS = {  # label and description of each member of the engine's enums
+    "method": {
+        "kbuffer": ("K-Buffer", "Ordered hits, k at a time (3DGRT-style): fast and equal to Exact up to rounding"),
+        "exact": ("Exact", "Every hit on the ray, fully sorted: the reference"),
+        "stochastic": ("Stochastic", "Each hit kept with the probability of its alpha, one traversal per sample: "
+                       "noisy, converges with samples"),
+        "volume": ("Volume", "The Gaussians as a density field, ray-marched with empty-space skipping and an "
+                   "adaptive step (RayGaussX-style)"),
+    },
+    "sh_view": {
+        "ray": ("Ray", "View-dependent colour evaluated along each ray"),
+        "center": ("Centre", "Along the direction from the eye to the Gaussian's centre (the 3DGS rasterizer's "
+                   "convention)"),
+    },
+}
+BLENDER_INT_MAX = 2**31 - 1  # Blender's IntProperty is a signed 32-bit int
+
+
+def blender_property(setting: Setting, **display):
+    """The bpy property of one engine setting: its label, description, default and range."""
+    options = dict(name=setting.label, description=setting.description, default=setting.default)
+    options.update(DISPLAY.get(setting.name, {}), **display)
+    if setting.choices:
+        items = ENUM_ITEMS[setting.name]
+        return EnumProperty(items=[(choice, *items[choice]) for choice in setting.choices], **options)
+    if setting.type is bool:
+        return BoolProperty(**options)
+    bounds = {"min": setting.minimum, "max": setting.maximum}
+    if setting.type is int:
+        bounds["max"] = min(BLENDER_INT_MAX, setting.maximum if setting.maximum is not None else BLENDER_INT_MAX)
+    options.update({key: value for key, value in bounds.items() if value is not None})
+    return (IntProperty if setting.type is int else FloatProperty)(**options)
 
 
 class SplatrayRenderSettings(bpy.types.PropertyGroup):
-    method: EnumProperty(name="Method", items=METHOD_ITEMS, default="kbuffer")
-    samples: IntProperty(name="Samples", description="Samples per pixel of final renders", default=1, min=1,
-                         soft_max=64, max=4096)
-    preview_samples: IntProperty(name="Viewport Samples", description="Samples per pixel in the viewport",
-                                 default=1, min=1, soft_max=16, max=4096)
-    k: IntProperty(name="Hits per Traversal", description="How many hits a k-buffer traversal collects",
-                   default=256, min=1, max=1024)
-    alpha_min: FloatProperty(name="Minimum Alpha", description="Hits fainter than this are skipped",
-                             default=1 / 255, min=1e-6, max=1.0, precision=5)
-    alpha_max: FloatProperty(name="Maximum Alpha", description="A Gaussian's alpha is clamped to this",
-                             default=0.99, min=1e-6, max=1.0, precision=3)
-    transmittance_min: FloatProperty(name="Minimum Transmittance",
-                                     description="A ray stops when less than this much light gets through",
-                                     default=1e-4, min=0.0, max=0.999, precision=5)
-    bound_scale: FloatProperty(name="Bound Scale", description="Scales the bounding ellipsoid of every "
-                               "Gaussian (below 1 trades accuracy for speed)", default=1.0, min=0.01, max=4.0)
-    sh_view: EnumProperty(name="SH Direction", items=SH_VIEW_ITEMS, default="ray")
-    seed: IntProperty(name="Seed", description="Seed of the sampler", default=0, min=0)
     use_animated_seed: BoolProperty(name="Animated Seed", description="Add the frame number to the seed",
                                     default=False)
     # Adaptive sampling (Cycles' noise threshold): a pixel stops once its noise is below the threshold.
     use_adaptive_sampling: BoolProperty(name="Noise Threshold", default=False,
                                         description="Stop sampling a pixel once the relative standard error of "
                                                     "its mean luminance is below the threshold")
-    adaptive_threshold: FloatProperty(name="Threshold", default=0.01, min=1e-4, max=1.0, precision=4,
-                                      description="Relative noise at which a pixel stops (lower: less noise, "
-                                                  "more samples)")
-    adaptive_min_samples: IntProperty(name="Min Samples", default=16, min=1, max=4096,
-                                      description="Samples a pixel takes before it may stop")
-    # Light paths (Cycles' names and defaults).
-    max_bounces: IntProperty(name="Total", description="Most bounces of any kind on a path", default=12, min=0,
-                             max=1024)
-    diffuse_bounces: IntProperty(name="Diffuse", description="Most diffuse bounces", default=4, min=0, max=1024)
-    glossy_bounces: IntProperty(name="Glossy", description="Most glossy (reflection) bounces", default=4, min=0,
-                                max=1024)
-    transmission_bounces: IntProperty(name="Transmission", description="Most transmission (refraction) bounces",
-                                      default=12, min=0, max=1024)
-    transparent_bounces: IntProperty(name="Transparent", description="Most surfaces a path passes through where "
-                                     "a material's alpha lets it", default=8, min=0, max=1024)
-    russian_roulette_after: IntProperty(name="Russian Roulette After", default=3, min=0, max=1024,
-                                        description="Bounces after which a path may end at random, weighted by "
-                                                    "its throughput")
 
-    # The volume method (docs/rendering_model.md): density scale and the adaptive step, in metres.
-    density_scale: FloatProperty(name="Density Scale", description="Scales every Gaussian's density",
-                                 default=1.0, min=0.0, soft_max=10.0)
-    volume_step_min: FloatProperty(name="Step Min", description="Smallest ray-marching step", default=0.002,
-                                   min=1e-6, soft_max=1.0, precision=4, unit="LENGTH")
-    volume_step_max: FloatProperty(name="Step Max", description="Largest ray-marching step", default=0.2,
-                                   min=1e-6, soft_max=10.0, precision=3, unit="LENGTH")
-    volume_beta: FloatProperty(name="Step Distance Ratio", description="The step grows as distance / this",
-                               default=500.0, min=1.0, soft_max=5000.0)
-    volume_slab_steps: IntProperty(name="Steps per Slab", description="Steps between two gathers of Gaussians",
-                                   default=8, min=1, max=1024)
-    volume_adaptive_step: BoolProperty(name="Adaptive Step", default=True,
-                                       description="Grow the step with distance and transmittance")
-    volume_skip_empty: BoolProperty(name="Skip Empty Space", default=True,
-                                    description="Jump over slabs where no Gaussian lies")
-
-    BOUNCES = ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces", "transparent_bounces",
-               "russian_roulette_after")
-    VOLUME = ("density_scale", "volume_step_min", "volume_step_max", "volume_beta", "volume_slab_steps",
-              "volume_adaptive_step", "volume_skip_empty")
+    VOLUME = tuple(name for name in SETTINGS if name == "density_scale" or name.startswith("volume_"))
 
     def engine_settings(self, preview: bool = False, film_transparent: bool = True) -> dict:
         """Keyword arguments of splatray.render (method included); film_transparent is Blender's Film >
         Transparent: the camera then sees no world."""
-        options = dict(method=self.method, k=self.k, alpha_min=self.alpha_min,
-                       alpha_max=max(self.alpha_max, self.alpha_min), transmittance_min=self.transmittance_min,
-                       bound_scale=self.bound_scale, sh_view=self.sh_view,
-                       spp=self.preview_samples if preview else self.samples,
+        options = {name: getattr(self, RENAMED.get(name, name)) for name in SETTINGS if name not in NOT_SHOWN}
+        options.update(spp=self.preview_samples if preview else self.samples,
+                       alpha_max=max(self.alpha_max, self.alpha_min),
                        adaptive_threshold=self.adaptive_threshold if self.use_adaptive_sampling else 0.0,
-                       adaptive_min_samples=self.adaptive_min_samples,
                        transparent_background=bool(film_transparent))
-        options.update({name: getattr(self, name) for name in self.BOUNCES + self.VOLUME})
         return options
+
+
+SplatrayRenderSettings.__annotations__.update(
+    {RENAMED.get(name, name): blender_property(setting) for name, setting in SETTINGS.items()
+     if name not in NOT_SHOWN},
+    preview_samples=blender_property(SETTINGS["spp"], name="Viewport Samples", soft_max=16,
+                                     description="Samples per pixel in the viewport"))
 
 
 class SplatrayViewLayerSettings(bpy.types.PropertyGroup):

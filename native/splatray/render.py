@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -11,90 +11,11 @@ from . import _core
 from .camera import Camera
 from .cloud import GaussianCloud
 from .scene import Scene
-
-METHODS = ("kbuffer", "exact", "stochastic", "volume")
-SH_VIEWS = ("ray", "center")
+from .settings import METHODS, SH_VIEWS, RenderSettings  # noqa: F401 (re-exported)
 
 
 class RenderCancelled(Exception):
     """The progress callback asked the render to stop."""
-
-
-@dataclass(frozen=True)
-class RenderSettings:
-    """Every knob of a render; the defaults are 3DGS-compatible (see docs/rendering_model.md)."""
-
-    method: str = "kbuffer"
-    k: int = 256
-    alpha_min: float = 1 / 255
-    alpha_max: float = 0.99
-    transmittance_min: float = 1e-4
-    bound_scale: float = 1.0
-    sh_view: str = "ray"
-    spp: int = 1
-    seed: int = 0
-    threads: int = 0
-    max_bounces: int = 12
-    diffuse_bounces: int = 4
-    glossy_bounces: int = 4
-    transmission_bounces: int = 12
-    transparent_bounces: int = 8
-    russian_roulette_after: int = 3
-    transparent_background: bool = True
-    adaptive_threshold: float = 0.0
-    adaptive_min_samples: int = 16
-    # The volume method (docs/rendering_model.md): density scale and RayGaussX's step
-    # min(max(t / volume_beta, volume_step_min) * T^(-1/3), volume_step_max), metres; the ablation switches.
-    density_scale: float = 1.0
-    volume_step_min: float = 0.002
-    volume_step_max: float = 0.2
-    volume_beta: float = 500.0
-    volume_slab_steps: int = 8
-    volume_adaptive_step: bool = True
-    volume_skip_empty: bool = True
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"render: method '{self.method}' is not one of {METHODS}")
-        if self.sh_view not in SH_VIEWS:
-            raise ValueError(f"render: sh_view '{self.sh_view}' is not one of {SH_VIEWS}")
-        for name in ("k", "spp"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"render: {name} must be at least 1, got {getattr(self, name)}")
-        if not 0 < self.alpha_min <= self.alpha_max <= 1:
-            raise ValueError(f"render: need 0 < alpha_min <= alpha_max <= 1, got {self.alpha_min}, {self.alpha_max}")
-        if not 0 <= self.transmittance_min < 1:
-            raise ValueError(f"render: transmittance_min {self.transmittance_min} must be in [0, 1)")
-        if not self.bound_scale > 0:
-            raise ValueError(f"render: bound_scale {self.bound_scale} must be positive")
-        if self.threads < 0:
-            raise ValueError(f"render: threads {self.threads} must be >= 0 (0 = all cores)")
-        for name in ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces",
-                     "transparent_bounces", "russian_roulette_after", "adaptive_min_samples"):
-            if int(getattr(self, name)) < 0:
-                raise ValueError(f"render: {name} must be >= 0, got {getattr(self, name)}")
-        if not self.adaptive_threshold >= 0:
-            raise ValueError(f"render: adaptive_threshold must be >= 0, got {self.adaptive_threshold}")
-        if not 0 < self.volume_step_min <= self.volume_step_max < np.inf:
-            raise ValueError(f"render: need 0 < volume_step_min <= volume_step_max, got {self.volume_step_min}, "
-                             f"{self.volume_step_max}")
-        if not 0 < self.volume_beta < np.inf:
-            raise ValueError(f"render: volume_beta {self.volume_beta} must be positive")
-        if int(self.volume_slab_steps) < 1:
-            raise ValueError(f"render: volume_slab_steps must be at least 1, got {self.volume_slab_steps}")
-        if not 0 <= self.density_scale < np.inf:
-            raise ValueError(f"render: density_scale {self.density_scale} must be >= 0")
-
-    def native(self) -> _core.RenderSettings:
-        s = _core.RenderSettings()
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "method":
-                value = getattr(_core.Method, value)
-            elif f.name == "sh_view":
-                value = getattr(_core.ShView, value)
-            setattr(s, f.name, value)
-        return s
 
 
 @dataclass

@@ -129,15 +129,16 @@ class Light:
                    size_u=size * np.linalg.norm(m[:3, 0]), size_v=size_v * np.linalg.norm(m[:3, 1]))
 
     def native(self) -> _core.Light:
-        if self.kind not in ("point", "spot", "sun", "area"):
-            raise ValueError(f"Light: kind '{self.kind}' is not point, spot, sun or area")
-        if self.shape not in ("square", "rectangle", "disk", "ellipse"):
-            raise ValueError(f"Light: shape '{self.shape}' is not square, rectangle, disk or ellipse")
+        kinds, shapes = _core.LightKind.__members__, _core.AreaShape.__members__
+        if self.kind not in kinds:
+            raise ValueError(f"Light: kind '{self.kind}' is not one of {', '.join(kinds)}")
+        if self.shape not in shapes:
+            raise ValueError(f"Light: shape '{self.shape}' is not one of {', '.join(shapes)}")
         if not (math.isfinite(self.power) and self.power >= 0):
             raise ValueError(f"Light: power must be finite and non-negative, got {self.power}")
         light = _core.Light()
-        light.kind = getattr(_core.LightKind, self.kind)
-        light.shape = getattr(_core.AreaShape, self.shape)
+        light.kind = kinds[self.kind]
+        light.shape = shapes[self.shape]
         light.color = _color(self.color, "Light.color")
         for name in ("power", "radius", "spot_size", "spot_blend", "angle", "size_u", "size_v"):
             setattr(light, name, float(getattr(self, name)))

@@ -77,11 +77,7 @@ nb::dict render_tiles_py(Scene& scene, const CameraDesc& camera, const RenderSet
     check_image(surface_coverage, camera, 0, "surface_coverage");
     if (tile_begin < 0 || tile_end > tile_count(camera) || tile_begin > tile_end)
         throw std::out_of_range("tile range outside the image");
-    if (settings.spp < 1 || settings.k < 1) throw std::invalid_argument("spp and k must be at least 1");
-    if (!(settings.volume_step_min > 0 && settings.volume_step_max >= settings.volume_step_min &&
-          settings.volume_beta > 0 && settings.volume_slab_steps >= 1 && settings.density_scale >= 0))
-        throw std::invalid_argument("volume settings: need volume_step_max >= volume_step_min > 0, volume_beta > 0, "
-                                    "volume_slab_steps >= 1, density_scale >= 0");
+    validate(settings);
     if (!scene.prepared_for(BoundSettings{settings.alpha_min, settings.bound_scale}))
         throw std::logic_error("Scene.prepare() was not called for these bound settings");
     RenderStats stats;
@@ -246,34 +242,17 @@ NB_MODULE(_core, m) {
         .value("volume", Method::volume);
     nb::enum_<ShView>(m, "ShView").value("ray", ShView::ray).value("center", ShView::center);
 
-    nb::class_<RenderSettings>(m, "RenderSettings")
-        .def(nb::init<>())
-        .def_rw("method", &RenderSettings::method)
-        .def_rw("k", &RenderSettings::k)
-        .def_rw("alpha_min", &RenderSettings::alpha_min)
-        .def_rw("alpha_max", &RenderSettings::alpha_max)
-        .def_rw("transmittance_min", &RenderSettings::transmittance_min)
-        .def_rw("bound_scale", &RenderSettings::bound_scale)
-        .def_rw("sh_view", &RenderSettings::sh_view)
-        .def_rw("spp", &RenderSettings::spp)
-        .def_rw("seed", &RenderSettings::seed)
-        .def_rw("threads", &RenderSettings::threads)
-        .def_rw("max_bounces", &RenderSettings::max_bounces)
-        .def_rw("diffuse_bounces", &RenderSettings::diffuse_bounces)
-        .def_rw("glossy_bounces", &RenderSettings::glossy_bounces)
-        .def_rw("transmission_bounces", &RenderSettings::transmission_bounces)
-        .def_rw("transparent_bounces", &RenderSettings::transparent_bounces)
-        .def_rw("russian_roulette_after", &RenderSettings::russian_roulette_after)
-        .def_rw("transparent_background", &RenderSettings::transparent_background)
-        .def_rw("adaptive_threshold", &RenderSettings::adaptive_threshold)
-        .def_rw("adaptive_min_samples", &RenderSettings::adaptive_min_samples)
-        .def_rw("density_scale", &RenderSettings::density_scale)
-        .def_rw("volume_step_min", &RenderSettings::volume_step_min)
-        .def_rw("volume_step_max", &RenderSettings::volume_step_max)
-        .def_rw("volume_beta", &RenderSettings::volume_beta)
-        .def_rw("volume_slab_steps", &RenderSettings::volume_slab_steps)
-        .def_rw("volume_adaptive_step", &RenderSettings::volume_adaptive_step)
-        .def_rw("volume_skip_empty", &RenderSettings::volume_skip_empty);
+    nb::class_<RenderSettings> settings(m, "RenderSettings");
+    settings.def(nb::init<>());
+    nb::list settings_table;
+#define SPLATRAY_BIND_SETTING(type, name, default_value, minimum, maximum, label, description) \
+    settings.def_rw(#name, &RenderSettings::name);                                            \
+    settings_table.append(nb::make_tuple(#name, type(default_value), minimum, maximum, label, description));
+    SPLATRAY_RENDER_SETTINGS(SPLATRAY_BIND_SETTING)
+#undef SPLATRAY_BIND_SETTING
+    m.attr("RENDER_SETTINGS") = nb::tuple(settings_table);
+    m.def("validate_settings", &validate, "settings"_a,
+          "Raises ValueError naming the first setting outside its range (RENDER_SETTINGS) or a pair out of order.");
 
     m.def("render_tiles", &render_tiles_py, "scene"_a, "camera"_a, "settings"_a, "rgba"_a, "depth"_a, "hits"_a,
           "normal"_a, "albedo"_a, "samples"_a, "gaussian_alpha"_a, "surface_coverage"_a, "tile_begin"_a, "tile_end"_a);
