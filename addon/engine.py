@@ -32,16 +32,25 @@ PASS_ALPHA = "Alpha"
 PASS_NORMAL = "Normal"
 PASS_GAUSSIAN_MASK = "Gaussian Mask"
 PASS_MESH_MASK = "Mesh Mask"
-# The engine outputs the masks are read from (splatray.render.Image fields).
-MASK_FIELDS = {PASS_GAUSSIAN_MASK: "gaussian_alpha", PASS_MESH_MASK: "surface_coverage"}
+# Each Blender pass and the engine output it is made from (splatray.render.OUTPUTS): a render computes only the
+# outputs of the passes asked for.
+PASS_OUTPUTS = {"Combined": "rgba", "Depth": "depth", PASS_NORMAL: "normal", PASS_ALPHA: "rgba",
+                PASS_GAUSSIAN_MASK: "gaussian_alpha", PASS_MESH_MASK: "surface_coverage"}
+MASK_PASSES = (PASS_GAUSSIAN_MASK, PASS_MESH_MASK)
 
 
 def masks_supported() -> bool:
     """Whether the installed engine renders the Gaussian / mesh masks."""
-    import dataclasses
-    from splatray.render import Image
-    names = {f.name for f in dataclasses.fields(Image)}
-    return all(field in names for field in MASK_FIELDS.values())
+    from splatray.render import OUTPUTS
+    return all(PASS_OUTPUTS[name] in OUTPUTS for name in MASK_PASSES)
+
+
+def pass_outputs(view_layer, film_transparent: bool = True) -> tuple[str, ...]:
+    """The engine outputs that the passes of `view_layer` are made from."""
+    names = ["Combined"] + (["Depth"] if view_layer.use_pass_z else []) + [p[0] for p in extra_passes(view_layer)]
+    if PASS_ALPHA in names and not film_transparent:
+        names += MASK_PASSES  # the coverage under an opaque film comes from the masks (render_passes)
+    return tuple(dict.fromkeys(PASS_OUTPUTS[name] for name in names))
 
 
 def extra_passes(view_layer) -> list[tuple[str, int, str, str]]:
@@ -145,7 +154,8 @@ def render_frame(engine, depsgraph) -> None:
 
     engine.update_stats("", f"{label} | Building BVH")
     try:
-        image = sr.render(synced.scene, camera, progress=progress, **options)
+        image = sr.render(synced.scene, camera, progress=progress,
+                          outputs=pass_outputs(depsgraph.view_layer, scene.render.film_transparent), **options)
     except sr.RenderCancelled:
         raise Cancelled() from None
     write_result(engine, camera, image, depsgraph.view_layer, film_transparent=scene.render.film_transparent)
@@ -172,11 +182,13 @@ def view_axis_cosines(camera) -> np.ndarray:
 
 def render_passes(camera, image, film_transparent: bool = True) -> dict:
     """{pass name: (H,W[,C]) float32, rows top-down} of an engine image, in Blender's conventions."""
-    passes = {"Combined": image.rgba, "Depth": blender_depth(camera, image.depth), PASS_NORMAL: image.normal,
-              PASS_ALPHA: image.rgba[..., 3]}
-    masks = {name: getattr(image, field, None) for name, field in MASK_FIELDS.items()}
-    passes.update({name: mask for name, mask in masks.items() if mask is not None})
-    gaussians, surfaces = masks[PASS_GAUSSIAN_MASK], masks[PASS_MESH_MASK]
+    conversions = {"Depth": lambda depth: blender_depth(camera, depth), PASS_ALPHA: lambda rgba: rgba[..., 3]}
+    passes = {}
+    for name, output in PASS_OUTPUTS.items():
+        pixels = getattr(image, output)
+        if pixels is not None:  # None: an output not rendered
+            passes[name] = conversions[name](pixels) if name in conversions else pixels
+    gaussians, surfaces = passes.get(PASS_GAUSSIAN_MASK), passes.get(PASS_MESH_MASK)
     if not film_transparent and gaussians is not None and surfaces is not None:
         # The camera sees the world, so the Combined's alpha is 1: the coverage from the masks (exact per
         # sample: a ray that reaches a surface covers its sample, one that does not covers the Gaussians' alpha).

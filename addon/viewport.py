@@ -68,7 +68,8 @@ class ProgressiveRender:
             for level in LEVELS:
                 camera = self.camera.with_resolution(max(1, self.camera.width // level),
                                                      max(1, self.camera.height // level))
-                image = sr.render(self.scene, camera, progress=lambda _f: not self._stop.is_set(), **self.settings)
+                image = sr.render(self.scene, camera, progress=lambda _f: not self._stop.is_set(), outputs="rgba",
+                                  **self.settings)
                 self.latest = (np.ascontiguousarray(image.rgba[::-1]), level)
         except sr.RenderCancelled:
             pass

@@ -6,11 +6,19 @@ Pixel (0,0) is the top-left pixel; with one sample per pixel, rays pass through 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import _core
+
 PROJECTIONS = ("perspective", "orthographic")
+MAX_COORDINATE = _core.MAX_COORDINATE  # the ray tracer's reach: every ray starts within +-this on each axis
+
+
+class FramingWarning(UserWarning):
+    """Camera.framing found nothing it could frame and looks at the origin instead."""
 
 
 def look_at_matrix(eye, target, up) -> np.ndarray:
@@ -72,6 +80,24 @@ class Camera:
             raise ValueError("Camera: depth of field needs aperture_radius >= 0 and focus_distance > 0")
         if not 0 <= self.clip_start < self.clip_end:
             raise ValueError(f"Camera: clip range [{self.clip_start}, {self.clip_end}] is empty")
+        self.native()  # what the ray tracer cannot take (rays starting beyond MAX_COORDINATE, ...) fails here
+
+    def native(self) -> _core.Camera:
+        """The engine's camera; raises ValueError where the ray tracer cannot take it."""
+        c = _core.Camera()
+        c.set_camera_to_world(self.matrix.astype(np.float32))
+        c.width, c.height = self.width, self.height
+        c.orthographic = self.projection == "orthographic"
+        c.half_x, c.half_y = self.image_plane_half_extent()
+        shift_scale = 2 * max(c.half_x, c.half_y)
+        c.offset_x, c.offset_y = self.shift_x * shift_scale, self.shift_y * shift_scale
+        c.aperture_radius, c.focus_distance = self.aperture_radius, self.focus_distance
+        c.clip_start, c.clip_end = self.clip_start, self.clip_end
+        try:
+            c.validate()
+        except ValueError as error:
+            raise ValueError(f"Camera: {error}") from None
+        return c
 
     @classmethod
     def look_at(cls, eye, target, up, fov_x_deg: float, width: int, height: int, **options) -> "Camera":
@@ -85,20 +111,33 @@ class Camera:
     @classmethod
     def framing(cls, points, width: int, height: int, fov_x_deg: float = 50.0, view_direction=(0, 0.35, 1),
                 up=(0, -1, 0), margin: float = 1.1) -> "Camera":
-        """A perspective camera looking along `view_direction` at the bulk of `points` (2nd-98th percentile box).
+        """A perspective camera looking along `view_direction` at the bulk of `points` (2nd-98th percentile box
+        of those within the ray tracer's reach, MAX_COORDINATE).
 
-        The defaults suit the 3DGS convention (y down, z forward): a view from slightly above, facing +z.
+        The defaults suit the 3DGS convention (y down, z forward): a view from slightly above, facing +z. Where no
+        point can be framed (none, none within reach, or a box so large that the camera would stand beyond
+        reach), it looks at the origin from (0, 0, -1), with a FramingWarning unless there were no points.
         """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        if len(points) == 0:
-            return cls.look_at((0, 0, -1), (0, 0, 0), up, fov_x_deg, width, height)
-        lower, upper = np.percentile(points, [2, 98], axis=0)
+        direction = np.asarray(view_direction, dtype=np.float64)
+        direction = direction / np.linalg.norm(direction)
+        default = lambda: cls.look_at((0, 0, -1), (0, 0, 0), up, fov_x_deg, width, height)  # noqa: E731
+        within = points[(np.abs(points) <= MAX_COORDINATE).all(1)]  # False for NaN too
+        if len(within) == 0:
+            if len(points):
+                warnings.warn(f"Camera.framing: none of {len(points)} points lies within +-{MAX_COORDINATE:g}: "
+                              "framing the origin instead", FramingWarning, stacklevel=2)
+            return default()
+        lower, upper = np.percentile(within, [2, 98], axis=0)
         centre, radius = (lower + upper) / 2, max(float(np.linalg.norm(upper - lower)) / 2, 1e-6)
         half_fov = math.atan(math.tan(math.radians(fov_x_deg) / 2) * min(1.0, height / width))
-        direction = np.asarray(view_direction, dtype=np.float64)
         distance = margin * radius / math.sin(half_fov)
-        return cls.look_at(centre - distance * direction / np.linalg.norm(direction), centre, up, fov_x_deg,
-                           width, height)
+        try:
+            return cls.look_at(centre - distance * direction, centre, up, fov_x_deg, width, height)
+        except ValueError as error:
+            warnings.warn(f"Camera.framing: the bulk of the points ({lower} to {upper}) cannot be framed ({error}): "
+                          "framing the origin instead", FramingWarning, stacklevel=2)
+            return default()
 
     @property
     def position(self) -> np.ndarray:

@@ -108,16 +108,20 @@ class GaussianCloud:
     def sanitized(self) -> "GaussianCloud":
         """Drop Gaussians that cannot be rendered and clamp values that are merely out of range.
 
-        Dropped: any non-finite value, or a zero quaternion. Clamped: scales below MIN_SCALE (zero or
-        negative scales become MIN_SCALE), opacities outside 0..1. Quaternions are normalised.
-        Each count is reported in one DegenerateGaussiansWarning naming the source.
+        Dropped: any non-finite value, a zero quaternion, or a position or scale beyond the ray tracer's reach
+        (the non-physical outliers of a misread file: the engine refuses them, see _core.traceable). Clamped: scales
+        below MIN_SCALE (zero or negative scales become MIN_SCALE), opacities outside 0..1. Quaternions are
+        normalised. Each count is reported in one DegenerateGaussiansWarning naming the source.
         """
         finite = (np.isfinite(self.means).all(1) & np.isfinite(self.scales).all(1)
                   & np.isfinite(self.rotations).all(1) & np.isfinite(self.opacities)
                   & np.isfinite(self.sh).all((1, 2)))
         qnorm = np.linalg.norm(self.rotations, axis=1)
         zero_quat = finite & ~(qnorm > 1e-12)
-        keep = finite & ~zero_quat
+        traceable = np.empty(len(self), bool)
+        _core.traceable(self.means, self.scales, traceable)
+        out_of_reach = finite & ~zero_quat & ~traceable
+        keep = finite & ~zero_quat & ~out_of_reach
         small_scales = keep & (self.scales < MIN_SCALE).any(1)
         bad_opacity = keep & ((self.opacities < 0) | (self.opacities > 1))
 
@@ -126,6 +130,9 @@ class GaussianCloud:
             problems.append(f"{int((~finite).sum())} with non-finite values dropped")
         if zero_quat.any():
             problems.append(f"{int(zero_quat.sum())} with a zero quaternion dropped")
+        if out_of_reach.any():
+            problems.append(f"{int(out_of_reach.sum())} with a position or scale beyond the ray tracer's reach "
+                            f"(+-{_core.MAX_COORDINATE:g}) dropped")
         if small_scales.any():
             problems.append(f"{int(small_scales.sum())} with zero, negative or tiny scales clamped to {MIN_SCALE:g}")
         if bad_opacity.any():

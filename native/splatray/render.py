@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import field, make_dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,44 +20,55 @@ class RenderCancelled(Exception):
     """The progress callback asked the render to stop."""
 
 
-@dataclass
-class Image:
-    rgba: np.ndarray     # (H,W,4) float32, linear, premultiplied over transparent black
-    depth: np.ndarray    # (H,W) float32, alpha-weighted distance along the camera ray, inf where empty
-    hits: np.ndarray     # (H,W) int32, Gaussians composited on the camera rays (summed over samples)
-    normal: np.ndarray   # (H,W,3) float32, shading normal of the first surface (0 where none)
-    albedo: np.ndarray   # (H,W,3) float32, colour of the first visible matter, Gaussians and surfaces
-    samples: np.ndarray  # (H,W) int32, samples taken (adaptive sampling stops some pixels early)
-    gaussian_alpha: np.ndarray    # (H,W) float32, the Gaussians' alpha in front of the first surface
-    surface_coverage: np.ndarray  # (H,W) float32, the share of camera rays that reach an opaque surface
-    stats: dict = field(default_factory=dict)
+class Output(NamedTuple):
+    """One row of the engine's table of named outputs (native/src/render/outputs.h)."""
 
-    @property
-    def alpha(self) -> np.ndarray:
-        return self.rgba[..., 3]
+    name: str
+    channels: int
+    dtype: np.dtype     # float32, or int32 for a count
+    empty: float        # a pixel's value before (or without) samples
+    description: str
+
+    def new_array(self, height: int, width: int) -> np.ndarray:
+        shape = (height, width) if self.channels == 1 else (height, width, self.channels)
+        return np.full(shape, self.empty, self.dtype)
 
 
-def _native_camera(camera: Camera) -> _core.Camera:
-    c = _core.Camera()
-    c.set_camera_to_world(camera.matrix.astype(np.float32))
-    c.width, c.height = camera.width, camera.height
-    c.orthographic = camera.projection == "orthographic"
-    c.half_x, c.half_y = camera.image_plane_half_extent()
-    shift_scale = 2 * max(c.half_x, c.half_y)
-    c.offset_x, c.offset_y = camera.shift_x * shift_scale, camera.shift_y * shift_scale
-    c.aperture_radius, c.focus_distance = camera.aperture_radius, camera.focus_distance
-    c.clip_start, c.clip_end = camera.clip_start, camera.clip_end
-    return c
+OUTPUTS: dict[str, Output] = {row[0]: Output(row[0], row[1], np.dtype(row[2]), row[3], row[4])
+                              for row in _core.OUTPUTS}
+
+
+def _alpha(image) -> np.ndarray:
+    return image.rgba[..., 3]
+
+
+Image = make_dataclass(
+    "Image",
+    [(name, "np.ndarray | None", field(default=None, metadata={"output": output})) for name, output in OUTPUTS.items()]
+    + [("stats", dict, field(default_factory=dict))],
+    namespace={"alpha": property(_alpha), "__module__": __name__,
+               "__doc__": "The named outputs of a render (OUTPUTS: (H,W[,C]) arrays, rows top-down; None where not "
+                          "asked for) and its stats."})
+
+
+def _check_outputs(outputs) -> tuple[str, ...]:
+    names = (outputs,) if isinstance(outputs, str) else tuple(outputs)
+    unknown = [name for name in names if name not in OUTPUTS]
+    if unknown or not names:
+        raise ValueError(f"render: outputs {unknown or '()'} are not among {tuple(OUTPUTS)}")
+    return names
 
 
 def render(target: GaussianCloud | Scene, camera: Camera, method: str = "kbuffer", progress=None,
-           **settings) -> Image:
-    """Renders a cloud or a Scene through `camera`.
+           outputs=tuple(OUTPUTS), **settings) -> Image:
+    """Renders a cloud or a Scene through `camera` into the named `outputs` (OUTPUTS; only those are computed).
 
-    progress: optional callable(fraction_done) called as tiles finish; returning False cancels the render
-    (RenderCancelled is raised). Settings: see RenderSettings.
+    progress: optional callable(fraction_done), called about 20 times a second from the calling thread while the
+    engine renders in another; returning False cancels the render (RenderCancelled is raised), as does a
+    KeyboardInterrupt. Settings: see RenderSettings.
     """
     options = RenderSettings(method=method, **settings)
+    names = _check_outputs(outputs)
     if isinstance(target, GaussianCloud):
         scene = Scene()
         scene.add_cloud(target)
@@ -63,29 +76,49 @@ def render(target: GaussianCloud | Scene, camera: Camera, method: str = "kbuffer
         scene = target
     else:
         raise TypeError(f"render: expected a GaussianCloud or a Scene, got {type(target).__name__}")
+    native_camera, native_settings = camera.native(), options.native()
     start = time.perf_counter()
     scene._native.prepare(options.alpha_min, options.bound_scale)
     built = time.perf_counter()
 
-    native_camera, native_settings = _native_camera(camera), options.native()
-    h, w = camera.height, camera.width
-    image = Image(np.zeros((h, w, 4), np.float32), np.full((h, w), np.inf, np.float32), np.zeros((h, w), np.int32),
-                  np.zeros((h, w, 3), np.float32), np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.int32),
-                  np.zeros((h, w), np.float32), np.zeros((h, w), np.float32))
-    totals = {"rays": 0, "composited": 0, "traversals": 0}
-    tiles = native_camera.tile_count
-    # Without a callback one call does it all; with one, chunks small enough for a responsive bar and cancel.
-    chunk = tiles if progress is None else max(1, tiles // 64)
-    for begin in range(0, tiles, chunk):
-        end = min(tiles, begin + chunk)
-        stats = _core.render_tiles(scene._native, native_camera, native_settings, image.rgba, image.depth,
-                                   image.hits, image.normal, image.albedo, image.samples, image.gaussian_alpha,
-                                   image.surface_coverage, begin, end)
-        for key in totals:
-            totals[key] += stats[key]
-        if progress is not None and progress(end / tiles) is False:
-            raise RenderCancelled(f"render cancelled after {end} of {tiles} tiles")
+    arrays = {name: OUTPUTS[name].new_array(camera.height, camera.width) for name in names}
+    control = _core.RenderControl()
+    stats = _run(lambda: _core.render_tiles(scene._native, native_camera, native_settings, arrays, 0,
+                                            native_camera.tile_count, control), control, progress)
     done = time.perf_counter()
-    image.stats = dict(totals, seconds=done - built, build_seconds=built - start, gaussians=scene.gaussian_count,
-                       method=method)
-    return image
+    return Image(**arrays, stats=dict(stats, seconds=done - built, build_seconds=built - start,
+                                      gaussians=scene.gaussian_count, method=method))
+
+
+PROGRESS_INTERVAL = 0.05  # seconds between two calls of the progress callback
+
+
+def _run(render_tiles, control, progress) -> dict:
+    """Runs render_tiles; with a progress callback, in a worker thread (the engine releases the GIL) while this
+    one reports progress and passes on a cancel, which the engine sees at its next block of pixels."""
+    if progress is None:
+        return render_tiles()
+    result: dict = {}
+
+    def work() -> None:
+        try:
+            result["stats"] = render_tiles()
+        except BaseException as error:  # handed to the calling thread
+            result["error"] = error
+
+    worker = threading.Thread(target=work, name="splatray-render", daemon=True)
+    worker.start()
+    try:
+        running = True
+        while running:  # at least once, the last time with the fraction done at the end
+            worker.join(PROGRESS_INTERVAL)
+            running = worker.is_alive()
+            if progress(control.progress) is False and running:
+                raise RenderCancelled(f"render cancelled at {100 * control.progress:.0f}%")
+    finally:  # a cancel, the callback's error or a KeyboardInterrupt: stop the engine before going on
+        if worker.is_alive():
+            control.cancel()
+            worker.join()
+    if "error" in result:
+        raise result["error"]
+    return result["stats"]

@@ -7,6 +7,7 @@
 #include <nanobind/stl/string.h>
 
 #include <array>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
@@ -50,31 +51,41 @@ void init_gaussian_set(GaussianSet* self, Floats3 means, Floats3 scales, Floats4
                            spatial_order);
 }
 
-template <typename Array>
-void check_image(const Array& a, const CameraDesc& camera, size_t channels, const char* name) {
-    const bool ok = a.shape(0) == size_t(camera.height) && a.shape(1) == size_t(camera.width) &&
-                    (channels == 0 ? a.ndim() == 2 : a.ndim() == 3 && a.shape(2) == channels);
-    if (!ok) throw std::invalid_argument(std::string(name) + " buffer does not match the camera resolution");
+using AnyArray = nb::ndarray<nb::c_contig, nb::device::cpu>;
+
+// The film of the named outputs in `outputs` ({name: (h, w[, channels]) array}), each checked against the table.
+Film make_film(const nb::dict& outputs, const CameraDesc& camera) {
+    Film film;
+    for (auto [key, value] : outputs) {
+        const std::string name = nb::cast<std::string>(key);
+        int index = 0;
+        while (index < kOutputCount && name != kOutputs[index].name) ++index;
+        if (index == kOutputCount) {
+            std::string known;
+            for (const OutputInfo& output : kOutputs) known += std::string(known.empty() ? "" : ", ") + output.name;
+            throw std::invalid_argument("unknown output '" + name + "' (known: " + known + ")");
+        }
+        const OutputInfo& output = kOutputs[index];
+        AnyArray array = nb::cast<AnyArray>(value);
+        const bool integer = output.reduction == Reduction::sum;
+        const bool dtype_ok = integer ? array.dtype() == nb::dtype<int32_t>() : array.dtype() == nb::dtype<float>();
+        const bool shape_ok = array.shape(0) == size_t(camera.height) && array.shape(1) == size_t(camera.width) &&
+                              (output.channels == 1 ? array.ndim() == 2
+                                                    : array.ndim() == 3 && array.shape(2) == size_t(output.channels));
+        if (!dtype_ok || !shape_ok || array.ndim() < 2)
+            throw std::invalid_argument("output '" + name + "' must be a C-contiguous " +
+                                        (integer ? "int32" : "float32") + " array of (height, width" +
+                                        (output.channels == 1 ? "" : ", " + std::to_string(output.channels)) +
+                                        ") = the camera's resolution");
+        film.buffers[index] = array.data();
+    }
+    return film;
 }
 
-nb::dict render_tiles_py(Scene& scene, const CameraDesc& camera, const RenderSettings& settings,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> rgba,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> depth,
-                         nb::ndarray<int32_t, nb::c_contig, nb::device::cpu> hits,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> normal,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> albedo,
-                         nb::ndarray<int32_t, nb::c_contig, nb::device::cpu> samples,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> gaussian_alpha,
-                         nb::ndarray<float, nb::c_contig, nb::device::cpu> surface_coverage, int tile_begin,
-                         int tile_end) {
-    check_image(rgba, camera, 4, "rgba");
-    check_image(depth, camera, 0, "depth");
-    check_image(hits, camera, 0, "hits");
-    check_image(normal, camera, 3, "normal");
-    check_image(albedo, camera, 3, "albedo");
-    check_image(samples, camera, 0, "samples");
-    check_image(gaussian_alpha, camera, 0, "gaussian_alpha");
-    check_image(surface_coverage, camera, 0, "surface_coverage");
+nb::dict render_tiles_py(Scene& scene, const CameraDesc& camera, const RenderSettings& settings, nb::dict outputs,
+                         int tile_begin, int tile_end, RenderControl* control) {
+    validate(camera);
+    const Film film = make_film(outputs, camera);
     if (tile_begin < 0 || tile_end > tile_count(camera) || tile_begin > tile_end)
         throw std::out_of_range("tile range outside the image");
     validate(settings);
@@ -83,9 +94,7 @@ nb::dict render_tiles_py(Scene& scene, const CameraDesc& camera, const RenderSet
     RenderStats stats;
     {
         nb::gil_scoped_release release;
-        const Film film{rgba.data(), depth.data(), hits.data(), normal.data(), albedo.data(), samples.data(),
-                        gaussian_alpha.data(), surface_coverage.data()};
-        stats = render_tiles(scene, camera, settings, film, tile_begin, tile_end);
+        stats = render_tiles(scene, camera, settings, film, tile_begin, tile_end, control);
     }
     nb::dict out;
     out["rays"] = stats.rays;
@@ -125,6 +134,19 @@ NB_MODULE(_core, m) {
         "points"_a, "order"_a, nb::call_guard<nb::gil_scoped_release>(),
         "Writes into order (n,) the stable order of points (n,3) along a 30-bit Morton curve (GaussianSet's).");
 
+    m.attr("MAX_COORDINATE") = kMaxCoordinate;
+    m.def(
+        "traceable",
+        [](Floats3 means, Floats3 scales, CArray<bool, -1> out) {
+            check_rows(means.shape(0), scales.shape(0), "scales");
+            check_rows(means.shape(0), out.shape(0), "out");
+            for (size_t i = 0; i < means.shape(0); ++i)
+                out(i) = traceable(Vec3(means.data() + 3 * i), Vec3(scales.data() + 3 * i));
+        },
+        "means"_a, "scales"_a, "out"_a,
+        "Writes into out (n,) whether each Gaussian lies within the ray tracer's reach (GaussianSet refuses the "
+        "others).");
+
     nb::class_<GaussianSet>(m, "GaussianSet")
         .def("__init__", &init_gaussian_set, "means"_a, "scales"_a, "rotations"_a, "opacities"_a, "sh"_a,
              "spatial_order"_a = true)
@@ -141,6 +163,10 @@ NB_MODULE(_core, m) {
             auto mesh = std::make_shared<Mesh>();
             const size_t n = vertices.shape(0), m = triangles.shape(0);
             mesh->vertices.assign(vertices.data(), vertices.data() + vertices.size());
+            for (size_t i = 0; i < n; ++i)
+                if (!within_reach(Vec3(&mesh->vertices[3 * i])))
+                    throw std::invalid_argument("vertices: vertex " + std::to_string(i) +
+                                                " is not finite or lies beyond +-1e18, which the ray tracer cannot hold");
             mesh->triangles.assign(triangles.data(), triangles.data() + triangles.size());
             for (uint32_t index : mesh->triangles)
                 if (index >= n) throw std::invalid_argument("triangles: vertex index out of range");
@@ -198,7 +224,9 @@ NB_MODULE(_core, m) {
         .def_rw("focus_distance", &CameraDesc::focus_distance)
         .def_rw("clip_start", &CameraDesc::clip_start)
         .def_rw("clip_end", &CameraDesc::clip_end)
-        .def_prop_ro("tile_count", [](const CameraDesc& c) { return tile_count(c); });
+        .def_prop_ro("tile_count", [](const CameraDesc& c) { return tile_count(c); })
+        .def("validate", [](const CameraDesc& c) { validate(c); },
+             "Raises ValueError for a camera out of range or whose rays the ray tracer cannot take.");
 
 #define VEC3_PROPERTY(Class, field) \
     def_prop_rw(#field, [](const Class& o) { return array3(o.field); }, [](Class& o, std::array<float, 3> v) { o.field = vec3(v); })
@@ -251,11 +279,27 @@ NB_MODULE(_core, m) {
     SPLATRAY_RENDER_SETTINGS(SPLATRAY_BIND_SETTING)
 #undef SPLATRAY_BIND_SETTING
     m.attr("RENDER_SETTINGS") = nb::tuple(settings_table);
-    m.def("validate_settings", &validate, "settings"_a,
+    m.def("validate_settings", [](const RenderSettings& s) { validate(s); }, "settings"_a,
           "Raises ValueError naming the first setting outside its range (RENDER_SETTINGS) or a pair out of order.");
 
-    m.def("render_tiles", &render_tiles_py, "scene"_a, "camera"_a, "settings"_a, "rgba"_a, "depth"_a, "hits"_a,
-          "normal"_a, "albedo"_a, "samples"_a, "gaussian_alpha"_a, "surface_coverage"_a, "tile_begin"_a, "tile_end"_a);
+    // (name, channels, dtype, value of a pixel without samples, description) of each output.
+    constexpr float kEmptyDepth = std::numeric_limits<float>::infinity();
+    nb::list outputs_table;
+    for (const OutputInfo& output : kOutputs)
+        outputs_table.append(nb::make_tuple(output.name, output.channels,
+                                            output.reduction == Reduction::sum ? "int32" : "float32",
+                                            output.reduction == Reduction::weighted_mean ? kEmptyDepth : 0.0f,
+                                            output.description));
+    m.attr("OUTPUTS") = nb::tuple(outputs_table);
+    nb::class_<RenderControl>(m, "RenderControl")
+        .def(nb::init<>())
+        .def("cancel", [](RenderControl& c) { c.cancelled = true; }, "Stops the render at its next block of pixels.")
+        .def_prop_ro("cancelled", [](const RenderControl& c) { return c.cancelled.load(); })
+        .def_prop_ro("progress", &RenderControl::progress, "The fraction of the pixels done.");
+    m.def("render_tiles", &render_tiles_py, "scene"_a, "camera"_a, "settings"_a, "outputs"_a, "tile_begin"_a,
+          "tile_end"_a, "control"_a = nb::none(),
+          "Renders tiles into the named outputs ({name: array}, OUTPUTS) asked for; returns stats. `control` (a "
+          "RenderControl, from another thread) cancels and tracks it.");
 
     bind_train(m);
 }

@@ -15,6 +15,7 @@ would).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,19 @@ def sh_color(sh: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.maximum(0.0, 0.5 + np.einsum("pk,pkc->pc", sh_basis(v, degree), sh))
 
 
+_erfc = np.frompyfunc(math.erfc, 1, 1)
+
+
+def profile_share_beyond(z: np.ndarray) -> np.ndarray:
+    """P(Z > -z) for a standard normal Z: the share of a Gaussian's profile beyond a start z of its standard
+    deviations before the peak (1 from z = 8 on and 0 up to z = -8, to double precision: erfc is evaluated
+    between)."""
+    share = (z >= 8).astype(np.float64)
+    near = np.abs(z) < 8
+    share[near] = 0.5 * _erfc(-z[near] / math.sqrt(2)).astype(np.float64)
+    return share
+
+
 def clipped_pixel_rays(camera):
     """(H, W), origins and unit directions (H*W, 3) in float64, and each ray's clip interval.
 
@@ -119,12 +133,19 @@ def render_reference(cloud, camera, *, alpha_min: float = 1 / 255, alpha_max: fl
         op = (o @ m_flat).reshape(len(o), 3, n) - m_mean[None]  # o' (R,3,N)
         dp = (d @ m_flat).reshape(len(o), 3, n)                 # d' (R,3,N)
         (ox, oy, oz), (dx, dy, dz) = op.transpose(1, 0, 2), dp.transpose(1, 0, 2)
-        t = -(ox * dx + oy * dy + oz * dz) / (dx * dx + dy * dy + dz * dz)
+        dd = dx * dx + dy * dy + dz * dz
+        t = -(ox * dx + oy * dy + oz * dz) / dd
         cx, cy, cz = ox + t * dx, oy + t * dy, oz + t * dz        # o' + t* d'
         d2 = cx * cx + cy * cy + cz * cz
         alpha = np.minimum(alpha_max, opac[None] * np.exp(-0.5 * d2))
-        hit = (t > t_near[sl, None]) & (t < t_far[sl, None]) & (alpha >= alpha_min)
-        del op, dp, ox, oy, oz, dx, dy, dz, cx, cy, cz, d2
+        # A ray that starts inside a Gaussian sees the share of its optical depth -ln(1 - alpha) that lies beyond
+        # the start: the probability mass beyond t_near of the profile along the ray, N(t*, 1/dd); a peak behind
+        # the start is seen at the start.
+        start = t_near[sl, None]
+        alpha = 1 - (1 - alpha) ** profile_share_beyond((t - start) * np.sqrt(dd))
+        t = np.maximum(t, start)
+        hit = (t >= start) & (t < t_far[sl, None]) & (alpha >= alpha_min)
+        del op, dp, ox, oy, oz, dx, dy, dz, cx, cy, cz, d2, dd
 
         # The hits of this chunk, sorted by (ray, t*, index), then laid out one row per ray.
         rows, gauss = np.nonzero(hit)                       # row-major: index ascending within a ray

@@ -4,6 +4,8 @@ Gaussians, an all-transparent cloud and an empty one."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -55,9 +57,11 @@ def concat(*clouds: sr.GaussianCloud) -> sr.GaussianCloud:
 
 # ------------------------------------------------------------------------------ camera inside
 
-# Camera at (0.5, -0.25, 2) (exact in float32) looking down -z. "ahead": the big Gaussian's mean is 0.375 in
-# front of the eye, every ray is inside it and peaks ahead. "behind": the mean is 0.375 behind the eye, so
-# every forward ray peaks behind it (t* < 0) and misses. "at_eye": the mean is the eye, t* = 0 is not > 0.
+# Camera at (0.5, -0.25, 2) (exact in float32) looking down -z, inside a big Gaussian. "ahead": its mean is 0.375
+# in front of the eye, every ray peaks ahead. "behind": the mean is 0.375 behind the eye, every forward ray peaks
+# behind it (t* < 0). "at_eye": the mean is the eye, t* = 0. Each ray sees the share of the Gaussian beyond its
+# start (docs/rendering_model.md: a ray that starts inside a Gaussian), so the big one covers every pixel, more
+# the more of it lies ahead.
 INSIDE_CASES = {"ahead": -0.375, "behind": 0.375, "at_eye": 0.0}
 
 
@@ -70,11 +74,11 @@ def test_camera_inside_a_gaussian(where, method, k, min_db):
                                        [0.6], [[0.9, 0.3, 0.1]])
     cloud = concat(big, sparse_cloud(200, 3, center=(0.5, -0.25, -1.0)))
     ref = render_reference(cloud, cam)
-    big_hit = render_reference(big, cam).hits
-    if where == "ahead":
-        assert (big_hit == 1).all()
-    else:
-        assert (big_hit == 0).all()
+    big_alone = render_reference(big, cam)
+    assert (big_alone.hits == 1).all()
+    ahead = -INSIDE_CASES[where] / 2.0  # standard deviations of the profile along the view axis
+    share = 0.5 * math.erfc(-ahead / math.sqrt(2))
+    assert big_alone.rgba[15, 20, 3] == pytest.approx(1 - 0.4 ** share, abs=0.01)  # a pixel by the view axis
     img = sr.render(cloud, cam, method=method, k=k)
     check_finite(img, cam, f"inside {where} {method}")
     check_reference(img, ref, min_db, f"inside {where} {method} k={k}")

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import splatray as sr
+from splatray.cloud import morton_order
 from splatray.metrics import psnr
 
 from reference import SH_C0, render_reference, sh_basis, sh_color
@@ -252,7 +253,10 @@ def test_clip_range_bounds_the_peaks(method, min_db, projection):
     """rendering_model.md: hit when t_near < t* < t_far, the camera's clip range being the ray's interval, t
     the distance along the unit ray (the same t as depth). Perspective rays off the axis tell this apart
     from clip planes at z-depth clip_start / clip_end."""
-    ref = render_reference(scene(2), clipped_camera(projection))
+    # Gaussians the near plane cuts are seen from it, all at t_near in the engine's storage order (the model's
+    # index): the reference gets the cloud in that order.
+    cloud = scene(2)
+    ref = render_reference(cloud.subset(morton_order(cloud.means)), clipped_camera(projection))
     assert psnr(ref.rgba, reference(2, projection).rgba) < 30  # the clip range matters
     img = sr.render(scene(2), clipped_camera(projection), method=method, k=4)
     check_against_reference(img, ref, min_db, f"{method} {projection} clipped to [6.5, 8]")

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from .. import _core
 from ..camera import Camera
-from ..render import RenderSettings, _native_camera
+from ..render import RenderSettings, render
 from ..scene import Scene
 from .parameters import PARAMETER_NAMES, GaussianParameters
 
@@ -55,21 +55,13 @@ class DifferentiableRender:
         self._native_settings = self.settings.native()
 
     def forward(self, camera: Camera) -> np.ndarray:
-        h, w = camera.height, camera.width
-        rgba = np.zeros((h, w, 4), np.float32)
-        native_camera = _native_camera(camera)
-        unused = (np.empty((h, w), np.float32), np.empty((h, w), np.int32), np.empty((h, w, 3), np.float32),
-                  np.empty((h, w, 3), np.float32), np.empty((h, w), np.int32), np.empty((h, w), np.float32),
-                  np.empty((h, w), np.float32))
-        _core.render_tiles(self.scene._native, native_camera, self._native_settings, rgba, *unused, 0,
-                           native_camera.tile_count)
-        return rgba
+        return render(self.scene, camera, outputs=("rgba",), **asdict(self.settings)).rgba
 
     def backward(self, camera: Camera, rgba: np.ndarray, d_rgba: np.ndarray) -> Gradients:
         """Gradients for dLoss/dRGBA `d_rgba` (H,W,4) of the image `rgba` that forward(camera) returned."""
         p = self.parameters
         grads = Gradients.zeros_like(p)
-        _core.backward(self.scene._native, _native_camera(camera), self._native_settings, p.means,
+        _core.backward(self.scene._native, camera.native(), self._native_settings, p.means,
                                p.log_scales, p.rotations, p.opacity_logits, p.sh, rgba,
                                np.ascontiguousarray(d_rgba, dtype=np.float32), grads.means, grads.log_scales,
                                grads.rotations, grads.opacity_logits, grads.sh, grads.weights)

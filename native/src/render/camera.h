@@ -2,6 +2,8 @@
 #pragma once
 
 #include <cmath>
+#include <stdexcept>
+#include <string>
 
 #include "math/vec.h"
 #include "scene/bvh.h"
@@ -43,10 +45,41 @@ struct CameraDesc {
         const Vec3 world_direction = camera_to_world.vector(direction);
         const float scale = 1 / length(world_direction);
         ray.direction = world_direction * scale;
-        ray.tnear = clip_start / axial / scale;
+        ray.tnear = ray.start = clip_start / axial / scale;
         ray.tfar = clip_end / axial / scale;
         return ray;
     }
 };
+
+// Throws std::invalid_argument for a camera out of range, or whose rays Embree cannot take (it would abort the
+// process): a singular or non-finite matrix, or ray origins beyond +-kMaxCoordinate.
+inline void validate(const CameraDesc& c) {
+    const auto fail = [](const std::string& problem) { throw std::invalid_argument("camera: " + problem); };
+    if (c.width < 1 || c.height < 1) fail("the resolution must be at least 1x1");
+    const Mat3& m = c.camera_to_world.linear;
+    for (int r = 0; r < 3; ++r)
+        for (int col = 0; col < 3; ++col)
+            if (!(std::fabs(m.m[r][col]) <= kMaxCoordinate)) fail("the matrix must be finite and within +-1e18");
+    const float det = dot(m.column(0), cross(m.column(1), m.column(2)));
+    if (!(std::fabs(det) > 0 && std::isfinite(det))) fail("the matrix is singular");
+    if (!(c.half_x > 0 && c.half_y > 0 && std::isfinite(c.half_x) && std::isfinite(c.half_y) &&
+          std::isfinite(c.offset_x) && std::isfinite(c.offset_y)))
+        fail("the image plane must be finite");
+    if (!(c.aperture_radius >= 0 && std::isfinite(c.aperture_radius) && c.focus_distance > 0 &&
+          std::isfinite(c.focus_distance)))
+        fail("depth of field needs a finite aperture_radius >= 0 and focus_distance > 0");
+    if (!(c.clip_start >= 0 && std::isfinite(c.clip_start) && c.clip_end > c.clip_start))
+        fail("the clip range must be finite at its start and not empty");
+    // Every ray starts within `spread` of the camera's position along each camera axis.
+    const float spread_x = c.orthographic ? std::fabs(c.half_x) + std::fabs(c.offset_x) : c.aperture_radius;
+    const float spread_y = c.orthographic ? std::fabs(c.half_y) + std::fabs(c.offset_y) : c.aperture_radius;
+    for (int r = 0; r < 3; ++r) {
+        const float reach = std::fabs(c.camera_to_world.translation[r]) + std::fabs(m.m[r][0]) * spread_x +
+                            std::fabs(m.m[r][1]) * spread_y;
+        if (!(reach <= kMaxCoordinate))
+            fail("its rays start beyond +-1e18 from the origin (at " + std::to_string(reach) +
+                 "), where the ray tracer cannot go");
+    }
+}
 
 }  // namespace splatray

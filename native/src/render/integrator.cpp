@@ -33,33 +33,58 @@ void sample_4d(uint32_t index, uint32_t pixel_seed, float out[4]) {
     }
 }
 
-struct PixelSum {
-    Vec3 radiance, normal, albedo;
-    float alpha = 0, gaussian_alpha = 0, surface_coverage = 0, depth_sum = 0, depth_weight = 0;
-    double luminance = 0, luminance_squared = 0;  // for adaptive sampling
-    uint32_t composited = 0, samples = 0;
+// A pixel's sums of the outputs the film asks for, and its luminance moments for adaptive sampling.
+class PixelSum {
+public:
     bool done = false;
 
-    void add(const PathSample& s) {
-        radiance += s.radiance;
-        normal += s.normal;
-        albedo += s.albedo;
-        alpha += s.alpha;
-        gaussian_alpha += s.gaussian_alpha;
-        surface_coverage += s.surface_coverage;
-        depth_sum += s.depth_sum;
-        depth_weight += s.depth_weight;
+    void add(const PathSample& s, const Film& film) {
+        for (int o = 0; o < kOutputCount; ++o) {
+            if (!film.wants(Output(o))) continue;
+            float v[kMaxOutputChannels + 1];
+            s.values(Output(o), v);
+            const OutputInfo& output = kOutputs[o];
+            if (output.reduction == Reduction::sum) {
+                counts_[o] += uint32_t(v[0]);
+                continue;
+            }
+            const int n = output.channels + (output.reduction == Reduction::weighted_mean ? 1 : 0);
+            for (int c = 0; c < n; ++c) sums_[o][c] += v[c];
+        }
         const double y = 0.2126 * s.radiance.x + 0.7152 * s.radiance.y + 0.0722 * s.radiance.z;
-        luminance += y;
-        luminance_squared += y * y;
-        composited += s.composited;
-        ++samples;
+        luminance_ += y;
+        luminance_squared_ += y * y;
+        ++samples_;
     }
+    uint32_t samples() const { return samples_; }
     // The standard error of the mean luminance, relative to it (with a floor so that black pixels converge).
     bool converged(float threshold) const {
-        const double n = samples, mean = luminance / n, variance = std::max(0.0, luminance_squared / n - mean * mean);
+        const double n = samples_, mean = luminance_ / n, variance = std::max(0.0, luminance_squared_ / n - mean * mean);
         return std::sqrt(variance / n) <= threshold * std::max(mean, 1e-2);
     }
+    void write(const Film& film, size_t pixel) const {
+        const float inv = 1.0f / float(std::max(samples_, 1u));
+        for (int o = 0; o < kOutputCount; ++o) {
+            if (!film.wants(Output(o))) continue;
+            const OutputInfo& output = kOutputs[o];
+            if (output.reduction == Reduction::sum) {
+                static_cast<int32_t*>(film.buffers[o])[pixel] = int32_t(counts_[o]);
+                continue;
+            }
+            float* out = static_cast<float*>(film.buffers[o]) + size_t(output.channels) * pixel;
+            const float weight = sums_[o][output.channels];
+            for (int c = 0; c < output.channels; ++c)
+                out[c] = output.reduction == Reduction::mean ? sums_[o][c] * inv
+                         : weight > 0                        ? sums_[o][c] / weight
+                                                             : std::numeric_limits<float>::infinity();
+        }
+    }
+
+private:
+    float sums_[kOutputCount][kMaxOutputChannels + 1] = {};
+    uint32_t counts_[kOutputCount] = {};
+    double luminance_ = 0, luminance_squared_ = 0;
+    uint32_t samples_ = 0;
 };
 
 // Pixel blocks whose rays are traced together, one packet per sample.
@@ -69,7 +94,7 @@ constexpr int kAdaptiveCheckInterval = 8;
 
 // Renders the pixels [x0,x1) x [y0,y1) of one block.
 void render_block(const Scene& scene, const CameraDesc& camera, const RenderSettings& settings, int x0, int x1,
-                  int y0, int y1, Film& film, RenderStats& stats, Horizon& horizon) {
+                  int y0, int y1, const Film& film, RenderStats& stats, Horizon& horizon) {
     int px[kPacketSize], py[kPacketSize], count = 0;
     uint32_t seeds[kPacketSize];
     for (int y = y0; y < y1; ++y)
@@ -97,52 +122,53 @@ void render_block(const Scene& scene, const CameraDesc& camera, const RenderSett
             PixelSum& sum = sums[lanes[j]];
             Sampler sampler(seeds[lanes[j]], uint32_t(s));
             const PathSample sample = trace_path(scene, rays[j], segments[j], settings, sampler);
-            sum.add(sample);
+            sum.add(sample, film);
             stats.composited += sample.composited;
             stats.traversals += sample.traversals;
             ++stats.rays;
-            if (settings.adaptive_threshold > 0 && int(sum.samples) >= settings.adaptive_min_samples &&
-                sum.samples % kAdaptiveCheckInterval == 0)
+            if (settings.adaptive_threshold > 0 && int(sum.samples()) >= settings.adaptive_min_samples &&
+                sum.samples() % kAdaptiveCheckInterval == 0)
                 sum.done = sum.converged(settings.adaptive_threshold);
         }
     }
-    for (int i = 0; i < count; ++i) {
-        const PixelSum& sum = sums[i];
-        const size_t pixel = size_t(py[i]) * camera.width + px[i];
-        const float inv = 1.0f / float(std::max(sum.samples, 1u));
-        const float rgba[4] = {sum.radiance.x, sum.radiance.y, sum.radiance.z, sum.alpha};
-        for (int c = 0; c < 4; ++c) film.rgba[4 * pixel + c] = rgba[c] * inv;
-        for (int c = 0; c < 3; ++c) {
-            film.normal[3 * pixel + c] = sum.normal[c] * inv;
-            film.albedo[3 * pixel + c] = sum.albedo[c] * inv;
-        }
-        film.depth[pixel] = sum.depth_weight > 0 ? sum.depth_sum / sum.depth_weight : std::numeric_limits<float>::infinity();
-        film.gaussian_alpha[pixel] = sum.gaussian_alpha * inv;
-        film.surface_coverage[pixel] = sum.surface_coverage * inv;
-        film.hits[pixel] = int32_t(sum.composited);
-        film.samples[pixel] = int32_t(sum.samples);
-    }
+    for (int i = 0; i < count; ++i) sums[i].write(film, size_t(py[i]) * camera.width + px[i]);
 }
 
 }  // namespace
 
 RenderStats render_tiles(const Scene& scene, const CameraDesc& camera, const RenderSettings& settings, Film film,
-                         int tile_begin, int tile_end) {
+                         int tile_begin, int tile_end, RenderControl* control) {
     const int tiles_x = (camera.width + kTileSize - 1) / kTileSize;
+    const auto tile_box = [&](int tile, int& x0, int& x1, int& y0, int& y1) {
+        x0 = (tile % tiles_x) * kTileSize, y0 = (tile / tiles_x) * kTileSize;
+        x1 = std::min(x0 + kTileSize, camera.width), y1 = std::min(y0 + kTileSize, camera.height);
+    };
+    if (control) {
+        uint64_t pixels = 0;
+        for (int tile = tile_begin, x0, x1, y0, y1; tile < tile_end; ++tile) {
+            tile_box(tile, x0, x1, y0, y1);
+            pixels += uint64_t(x1 - x0) * uint64_t(y1 - y0);
+        }
+        control->pixels_total = pixels;
+    }
     std::atomic<uint64_t> rays{0}, composited{0}, traversals{0};
     const int threads = settings.threads > 0 ? settings.threads : tbb::this_task_arena::max_concurrency();
     tbb::task_arena arena(threads);
     arena.execute([&] {
         tbb::parallel_for(tbb::blocked_range<int>(tile_begin, tile_end, 1), [&](const tbb::blocked_range<int>& range) {
             RenderStats local;
+            const CancelScope cancel_scope(control ? &control->cancelled : nullptr);
             for (int tile = range.begin(); tile != range.end(); ++tile) {
-                const int x0 = (tile % tiles_x) * kTileSize, y0 = (tile / tiles_x) * kTileSize;
-                const int x1 = std::min(x0 + kTileSize, camera.width), y1 = std::min(y0 + kTileSize, camera.height);
+                int x0, x1, y0, y1;
+                tile_box(tile, x0, x1, y0, y1);
                 Horizon horizon;  // handed from each packet to the next, its neighbour
                 for (int y = y0; y < y1; y += kPacketHeight)
-                    for (int x = x0; x < x1; x += kPacketWidth)
-                        render_block(scene, camera, settings, x, std::min(x + kPacketWidth, x1), y,
-                                     std::min(y + kPacketHeight, y1), film, local, horizon);
+                    for (int x = x0; x < x1; x += kPacketWidth) {
+                        if (control && control->cancelled.load(std::memory_order_relaxed)) break;
+                        const int bx1 = std::min(x + kPacketWidth, x1), by1 = std::min(y + kPacketHeight, y1);
+                        render_block(scene, camera, settings, x, bx1, y, by1, film, local, horizon);
+                        if (control) control->pixels_done += uint64_t(bx1 - x) * uint64_t(by1 - y);
+                    }
             }
             rays += local.rays;
             composited += local.composited;

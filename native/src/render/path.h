@@ -2,12 +2,13 @@
 #pragma once
 
 #include "render/compositor.h"
+#include "render/outputs.h"
 #include "render/sampler.h"
 #include "render/settings.h"
 
 namespace splatray {
 
-// One sample of a pixel, with its auxiliary outputs.
+// One sample of a pixel: what every output of the film (outputs.h) reads.
 struct PathSample {
     Vec3 radiance;
     float alpha = 0;
@@ -16,6 +17,20 @@ struct PathSample {
     float depth_sum = 0, depth_weight = 0;  // weighted distance along the camera ray
     Vec3 normal, albedo;                    // first surface (normal) and first visible matter (albedo)
     uint32_t composited = 0, traversals = 0;
+
+    // This sample's value of `output`: its channels, then a weighted mean's weight (outputs.h).
+    void values(Output output, float* v) const {
+        switch (output) {
+            case Output::rgba: v[0] = radiance.x, v[1] = radiance.y, v[2] = radiance.z, v[3] = alpha; return;
+            case Output::depth: v[0] = depth_sum, v[1] = depth_weight; return;
+            case Output::hits: v[0] = float(composited); return;
+            case Output::normal: v[0] = normal.x, v[1] = normal.y, v[2] = normal.z; return;
+            case Output::albedo: v[0] = albedo.x, v[1] = albedo.y, v[2] = albedo.z; return;
+            case Output::samples: v[0] = 1; return;
+            case Output::gaussian_alpha: v[0] = gaussian_alpha; return;
+            case Output::surface_coverage: v[0] = surface_coverage; return;
+        }
+    }
 };
 
 // `first` is what the camera ray met in front of its first surface (traced by the caller, in packets).

@@ -27,6 +27,8 @@ struct TraceContext {
     // intersect: each ray's hits after its `after` go to its collector
     const GaussianHit* after;
     HitCollector* const* collectors;
+    const float* starts;  // each ray's start (Ray::start)
+    const std::atomic<bool>* cancelled;  // CancelScope::current() when the traversal began
     GaussianQuery query;
     // transmittance: the product so far, and where to stop
     float transmittance;
@@ -40,12 +42,19 @@ struct CloudGeometry {
 };
 
 // The Embree 3 / Embree 4 differences, all of them: how a query gets its context.
+thread_local const std::atomic<bool>* tls_cancelled = nullptr;
+
 void init_context(TraceContext& context) {
 #if SPLATRAY_EMBREE_MAJOR >= 4
     rtcInitRayQueryContext(&context.embree);
 #else
     rtcInitIntersectContext(&context.embree);
 #endif
+    context.cancelled = tls_cancelled;
+}
+
+bool cancelled(const TraceContext& context) {
+    return context.cancelled != nullptr && context.cancelled->load(std::memory_order_relaxed);
 }
 
 void intersect1(RTCScene scene, TraceContext& context, RTCRayHit& rayhit) {
@@ -93,6 +102,23 @@ inline float peak_log_alpha(const Particle& p, double d2) { return p.log_opacity
 // no exp is taken); it may still fall under alpha_min, which the caller tests.
 inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
     return std::min(response.alpha_max, std::exp(log_alpha));  // finite: log_alpha is bounded below
+}
+
+// Beyond this many standard deviations of its profile along the ray, a Gaussian lies wholly ahead of the ray's
+// start (the share behind, erfc(6 / sqrt 2) / 2 = 1e-9, is below float precision).
+constexpr double kWhollyAheadSigmas = 6;
+
+// A ray that starts inside a Gaussian (docs/rendering_model.md) sees the share f of its optical depth that lies
+// beyond the start, f = erfc(-(peak - start) sqrt(dd) / sqrt 2) / 2: alpha = 1 - (1 - peak alpha)^f, at the start
+// when the peak lies behind it. Continuous as the start crosses the peak, and the volume method's density through
+// the same Gaussian gives the same alpha. Returns false when the Gaussian lies wholly ahead (alpha and t unchanged).
+inline bool inside_alpha(double peak, double dd, float start, float& t, float& alpha) {
+    const double ahead = peak - double(start);
+    if (ahead > 0 && ahead * ahead * dd >= kWhollyAheadSigmas * kWhollyAheadSigmas) return false;
+    const double share = 0.5 * std::erfc(-ahead * std::sqrt(dd) * 0.70710678118654752);
+    alpha = float(-std::expm1(share * std::log1p(-double(alpha))));
+    t = std::max(t, std::nextafter(start, std::numeric_limits<float>::infinity()));
+    return true;
 }
 
 void cloud_bounds(const RTCBoundsFunctionArguments* args) {
@@ -182,28 +208,37 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
     auto* context = reinterpret_cast<TraceContext*>(args->context);
     const auto* geometry = static_cast<const CloudGeometry*>(args->geometryUserPtr);
     const Particle& p = geometry->set->particle(args->primID);  // read once for every ray of a packet
-    if (context->query == GaussianQuery::overlap) return cloud_overlap(args, context, *geometry, p);
     RTCRayN* rays = RTCRayHitN_RayN(args->rayhit, args->N);
-    float peaks[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
+    if (cancelled(*context)) {  // an empty interval ends the traversal
+        for (unsigned i = 0; i < std::min(args->N, kMaxCallbackRays); ++i)
+            if (args->valid[i]) pull_in(args, i, RTCRayN_tnear(rays, args->N, i));
+        return;
+    }
+    if (context->query == GaussianQuery::overlap) return cloud_overlap(args, context, *geometry, p);
+    double peaks[kMaxCallbackRays], dds[kMaxCallbackRays];
+    float log_alphas[kMaxCallbackRays];
     const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = float(profile.peak);
+        peaks[i] = profile.peak;
+        dds[i] = profile.dd;
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     const GaussianResponse& response = *context->response;
     // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably).
-    // Peaks at or behind the ray's origin never count (and order_key needs positive peaks).
     uint32_t candidates = 0;
     for (unsigned i = 0; i < n; ++i) {
-        const float t = peaks[i], tfar = RTCRayN_tfar(rays, args->N, i);
-        candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) & (t > 0.0f) &
-                               (t <= tfar)) << i;
+        const float tfar = RTCRayN_tfar(rays, args->N, i);
+        candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) &
+                               (float(peaks[i]) <= tfar)) << i;
     }
     for (; candidates != 0; candidates &= candidates - 1) {
         const unsigned i = unsigned(__builtin_ctz(candidates));
-        const float alpha = peak_alpha(log_alphas[i], response);
-        if (!(alpha >= response.alpha_min)) continue;
         const unsigned ray = RTCRayN_id(rays, args->N, i);
-        const GaussianHit hit{args->primID, peaks[i], alpha, args->context->instID[0]};
+        float t = float(peaks[i]), alpha = peak_alpha(log_alphas[i], response);
+        // Hits lie beyond the start (order_key needs positive t): one the ray starts inside is seen from there.
+        if (inside_alpha(peaks[i], dds[i], context->starts[ray], t, alpha) && !(t <= RTCRayN_tfar(rays, args->N, i)))
+            continue;
+        if (!(alpha >= response.alpha_min)) continue;
+        const GaussianHit hit{args->primID, t, alpha, args->context->instID[0]};
         if (!precedes(context->after[ray], hit)) continue;
         pull_in(args, i, context->collectors[ray]->add(hit, RTCRayN_tfar(rays, args->N, i)));
     }
@@ -215,21 +250,31 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
     const Particle& p = geometry->set->particle(args->primID);
     RTCRayN* ray = args->ray;
     const unsigned n = args->N;
-    float peaks[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
+    if (cancelled(*context)) {  // blocked: the traversal ends
+        for (unsigned i = 0; i < std::min(n, kMaxCallbackRays); ++i)
+            if (args->valid[i]) RTCRayN_tfar(ray, n, i) = -std::numeric_limits<float>::infinity();
+        return;
+    }
+    double peaks[kMaxCallbackRays], dds[kMaxCallbackRays];
+    float log_alphas[kMaxCallbackRays];
     const unsigned count = packet_profiles(p, ray, n, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = float(profile.peak);
+        peaks[i] = profile.peak;
+        dds[i] = profile.dd;
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     for (unsigned i = 0; i < count; ++i) {
         if (!args->valid[i]) continue;
-        const float t = peaks[i];
+        float t = float(peaks[i]);
         float& tfar = RTCRayN_tfar(ray, n, i);
         // Order does not matter for a product: multiply as met, stop once nothing gets through. Only that stop is
         // a blocking hit: Embree 3 reads it from tfar = -inf, Embree 4 from the valid mask, so both are set.
         const GaussianResponse& response = *context->response;
-        if (log_alphas[i] >= response.log_alpha_min && t > RTCRayN_tnear(ray, n, i) && t < tfar) {
-            const float alpha = peak_alpha(log_alphas[i], response);
-            if (alpha >= response.alpha_min) context->transmittance *= 1.0f - alpha;
+        if (log_alphas[i] >= response.log_alpha_min) {
+            float alpha = peak_alpha(log_alphas[i], response);
+            const float start = context->starts[RTCRayN_id(ray, n, i)];
+            const bool inside = inside_alpha(peaks[i], dds[i], start, t, alpha);
+            if ((inside || t > RTCRayN_tnear(ray, n, i)) && t < tfar && alpha >= response.alpha_min)
+                context->transmittance *= 1.0f - alpha;
         }
         if (context->transmittance < context->transmittance_min)
             tfar = -std::numeric_limits<float>::infinity();
@@ -383,6 +428,9 @@ SurfaceHit surface_hit(float tfar, unsigned geom_id, unsigned inst_id, unsigned 
 
 }  // namespace
 
+CancelScope::CancelScope(const std::atomic<bool>* cancelled) : previous_(tls_cancelled) { tls_cancelled = cancelled; }
+CancelScope::~CancelScope() { tls_cancelled = previous_; }
+
 void Bvh::intersect(int count, const Ray* rays, const GaussianHit* after, const GaussianResponse& response,
                     HitCollector* const* collectors, SurfaceHit* surfaces, GaussianQuery query) const {
     TraceContext context;
@@ -391,6 +439,9 @@ void Bvh::intersect(int count, const Ray* rays, const GaussianHit* after, const 
     context.after = after;
     context.collectors = collectors;
     context.query = query;
+    float starts[kPacketSize];
+    for (int i = 0; i < std::min(count, kPacketSize); ++i) starts[i] = rays[i].start;
+    context.starts = starts;
     if (count == 1) {
         RTCRayHit rayhit;
         rayhit.ray = embree_ray(rays[0]);
@@ -439,6 +490,7 @@ float Bvh::transmittance(const Ray& r, const GaussianResponse& response, float t
     context.response = &response;
     context.transmittance = 1.0f;
     context.transmittance_min = transmittance_min;
+    context.starts = &r.start;
     RTCRay ray = embree_ray(r);
     occluded1(impl_->top, context, ray);
     // A triangle (or the product falling under the minimum) sets tfar to -inf.

@@ -2,6 +2,7 @@
 // Embree 3 and 4 differ only inside bvh.cpp.
 #pragma once
 
+#include <atomic>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -86,6 +87,22 @@ struct Ray {
     Vec3 origin, direction;
     float tnear, tfar;
     uint32_t seed = 0;  // per-sample randomness for stochastic methods
+    // Where the ray begins (the camera's clip start, else its origin): a Gaussian it starts inside is seen by the
+    // part of its profile beyond this t (inside_alpha), whatever tnear later passes resume from.
+    float start = 0;
+};
+
+// While one lives on a thread, the traversals of that thread end at once (their rays cut short) when `cancelled`
+// is set: render_tiles opens one per task, so that a cancel reaches into a traversal of a million candidates.
+class CancelScope {
+public:
+    explicit CancelScope(const std::atomic<bool>* cancelled);
+    ~CancelScope();
+    CancelScope(const CancelScope&) = delete;
+    CancelScope& operator=(const CancelScope&) = delete;
+
+private:
+    const std::atomic<bool>* previous_;
 };
 
 class Bvh {

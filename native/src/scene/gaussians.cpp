@@ -1,6 +1,8 @@
 #include "scene/gaussians.h"
 
 #include <algorithm>
+#include <sstream>
+#include <stdexcept>
 #include <utility>
 
 #include <tbb/blocked_range.h>
@@ -58,6 +60,22 @@ GaussianSet::GaussianSet(size_t n, const float* means, const float* scales, cons
       sh_(n * 3 * (sh_degree + 1) * (sh_degree + 1)),
       sh_degree_(sh_degree),
       spatially_ordered_(spatial_order) {
+    reach_ = Box{Vec3(INFINITY, INFINITY, INFINITY), Vec3(-INFINITY, -INFINITY, -INFINITY)};
+    for (size_t i = 0; i < n; ++i) {
+        const Vec3 mean(means + 3 * i), s(scales + 3 * i);
+        if (!traceable(mean, s)) {
+            std::ostringstream message;
+            message << "Gaussian " << i << " (mean " << mean.x << ", " << mean.y << ", " << mean.z << ", scales "
+                    << s.x << ", " << s.y << ", " << s.z << ") reaches beyond +-" << kMaxCoordinate
+                    << ", which the ray tracer cannot hold (GaussianCloud.sanitized() drops such outliers)";
+            throw std::invalid_argument(message.str());
+        }
+        const float r = kMaxBoundSigmas * std::max({std::fabs(s.x), std::fabs(s.y), std::fabs(s.z)});
+        for (int a = 0; a < 3; ++a) {
+            reach_.lower[a] = std::min(reach_.lower[a], mean[a] - r);
+            reach_.upper[a] = std::max(reach_.upper[a], mean[a] + r);
+        }
+    }
     std::vector<uint32_t> order;
     if (spatial_order) order = morton_order(n, means);
     const size_t sh_floats = 3 * size_t(sh_count());

@@ -69,11 +69,30 @@ struct Box {
     Vec3 lower, upper;
 };
 
+// Embree asserts, aborting the process, on a ray whose origin or direction has a component beyond FLT_LARGE
+// (1.844e18), and silently leaves out primitives whose bounds reach beyond it: whatever is traced stays within
+// +-kMaxCoordinate (about 100 light years in metres), which every public entry point checks.
+constexpr float kMaxCoordinate = 1e18f;
+// A Gaussian's bound spans at most this many scales around its mean for any alpha_min and bound_scale in their
+// ranges: sqrt(2 ln(1 / 1e-12)) * 4 = 29.7.
+constexpr float kMaxBoundSigmas = 32;
+
+inline bool within_reach(Vec3 p) {
+    return std::fabs(p.x) <= kMaxCoordinate && std::fabs(p.y) <= kMaxCoordinate && std::fabs(p.z) <= kMaxCoordinate;
+}
+
+// Whether a Gaussian's every possible bound lies within reach (false for non-finite values).
+inline bool traceable(Vec3 mean, Vec3 scales) {
+    const float reach = kMaxBoundSigmas * std::max({std::fabs(scales.x), std::fabs(scales.y), std::fabs(scales.z)});
+    return within_reach(mean + Vec3(reach, reach, reach)) && within_reach(mean - Vec3(reach, reach, reach));
+}
+
 class GaussianSet {
 public:
     // Arrays as in DESIGN.md: means (n,3), scales (n,3) linear, rotations (n,4) unit wxyz, opacities (n), sh (n,K,3).
     // spatial_order stores the Gaussians in morton_order, so that a ray's reads stay in cache (5-10 % of a
-    // render); without it they keep the caller's order. Everything below is by storage position.
+    // render); without it they keep the caller's order. Everything below is by storage position. Throws
+    // std::invalid_argument for a Gaussian that is not traceable().
     GaussianSet(size_t n, const float* means, const float* scales, const float* rotations, const float* opacities,
                 const float* sh, int sh_degree, bool spatial_order = true);
 
@@ -86,6 +105,9 @@ public:
     const float* sh(size_t i) const { return sh_.data() + i * 3 * sh_count(); }
     size_t memory_bytes() const;
 
+    // A box around every possible bound of every Gaussian (within reach: the constructor checks).
+    const Box& reach() const { return reach_; }
+
     // Box around the ellipsoid beyond which the Gaussian's alpha stays under alpha_min, scaled by bound_scale.
     // Returns false when the Gaussian can never reach alpha_min (it is then left out of the BVH).
     bool bounds(size_t i, float alpha_min, float bound_scale, Box& box) const;
@@ -94,6 +116,7 @@ private:
     std::vector<Particle> particles_;
     std::vector<Vec3> extents_;  // per particle: half extents along x, y, z of its unit-radius ellipsoid
     std::vector<float> sh_;
+    Box reach_;
     int sh_degree_;
     bool spatially_ordered_;
 };

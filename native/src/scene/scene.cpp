@@ -53,9 +53,35 @@ uint32_t Scene::add_instance(InstanceKind kind, uint32_t prototype, const float*
         instance.object_to_world.translation[r] = matrix[4 * r + 3];
     }
     instance.world_to_object = inverse(instance.object_to_world);
+    const Affine& m = instance.world_to_object;
+    bool invertible = std::isfinite(m.translation.x) && std::isfinite(m.translation.y) && std::isfinite(m.translation.z);
+    for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) invertible = invertible && std::isfinite(m.linear.m[r][c]);
+    if (!invertible) throw std::invalid_argument("instance matrix is not finite and invertible");
+    const Box box = prototype_reach(kind, prototype);
+    const bool empty = !(box.lower.x <= box.upper.x);
+    for (int corner = 0; corner < 8 && !empty; ++corner) {
+        const Vec3 p(corner & 1 ? box.upper.x : box.lower.x, corner & 2 ? box.upper.y : box.lower.y,
+                     corner & 4 ? box.upper.z : box.lower.z);
+        if (!within_reach(instance.object_to_world.point(p)))
+            throw std::invalid_argument("instance matrix places its geometry beyond +-1e18, which the ray tracer "
+                                        "cannot hold");
+    }
     instances_.push_back(instance);
     bvh_.reset();
     return uint32_t(instances_.size() - 1);
+}
+
+Box Scene::prototype_reach(InstanceKind kind, uint32_t prototype) const {
+    if (kind == InstanceKind::cloud) return clouds_[prototype]->reach();
+    Box box{Vec3(INFINITY, INFINITY, INFINITY), Vec3(-INFINITY, -INFINITY, -INFINITY)};
+    const std::vector<float>& v = meshes_[prototype]->vertices;
+    for (size_t i = 0; i < v.size(); i += 3)
+        for (int a = 0; a < 3; ++a) {
+            box.lower[a] = std::min(box.lower[a], v[i + a]);
+            box.upper[a] = std::max(box.upper[a], v[i + a]);
+        }
+    return box;
 }
 
 void Scene::prepare(const BoundSettings& bounds) {

@@ -46,7 +46,8 @@ class Scene {
 public:
     uint32_t add_cloud(std::shared_ptr<const GaussianSet> cloud);
     uint32_t add_mesh(std::shared_ptr<const Mesh> mesh);
-    // matrix: row-major 3x4 object-to-world; must be invertible.
+    // matrix: row-major 3x4 object-to-world; must be invertible and keep the prototype within reach (else
+    // std::invalid_argument).
     uint32_t add_instance(InstanceKind kind, uint32_t prototype, const float* matrix, bool lit = false);
 
     // Builds the BVH unless it is current for these bounds.
@@ -85,6 +86,8 @@ public:
 
 private:
     void compute_light_factors(Instance& instance) const;
+    // A box around everything a prototype may put in the BVH, in its object space (empty for no geometry).
+    Box prototype_reach(InstanceKind kind, uint32_t prototype) const;
 
     std::vector<std::shared_ptr<const GaussianSet>> clouds_;
     std::vector<std::shared_ptr<const Mesh>> meshes_;

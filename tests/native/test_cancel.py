@@ -1,0 +1,65 @@
+"""Cancelling reaches into the engine's loop: 10^6 Gaussians at one point make every ray's traversal visit all of
+them (seconds per block of pixels), and a cancel (Blender's Esc through the progress callback, the CLI's Ctrl-C)
+still ends the render within a fraction of a second. Each case runs in a subprocess with a timeout."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import time
+
+PRELUDE = """
+import sys, time
+import numpy as np
+import splatray as sr
+n = 10**6
+cloud = sr.GaussianCloud(np.zeros((n, 3)), np.full((n, 3), 0.1), np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.005),
+                         np.zeros((n, 1, 3)), source="one_point")
+camera = sr.Camera.look_at((0, 0, -2), (0, 0, 0), (0, -1, 0), 40, 64, 64)
+"""
+
+PROGRESS = PRELUDE + """
+scene = sr.Scene()
+scene.add_cloud(cloud)
+scene._native.prepare(1 / 255, 1.0)  # the BVH first, so that the render's time is the traversals'
+asked = []
+def progress(fraction):
+    if fraction > 0 and not asked:
+        asked.append(time.perf_counter())
+    return not asked
+try:
+    sr.render(scene, camera, method=sys.argv[1], progress=progress)
+except sr.RenderCancelled as error:
+    print(f"cancelled in {time.perf_counter() - asked[0]:.3f} s: {error}")
+"""
+
+
+def test_the_progress_callback_cancels_within_a_block():
+    for method in ("kbuffer", "exact", "volume"):
+        run = subprocess.run([sys.executable, "-c", PROGRESS, method], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        seconds = float(run.stdout.split("cancelled in ")[1].split(" s")[0])
+        assert seconds < 1.0, (method, run.stdout)  # a block of 8 pixels alone takes seconds here
+
+
+def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
+    source, out = tmp_path / "one_point.ply", tmp_path / "image.png"
+    subprocess.run([sys.executable, "-c", PRELUDE + f"sr.save(cloud, {str(source)!r})"], check=True, timeout=300)
+    cli = subprocess.Popen([sys.executable, "-m", "splatray", "render", str(source), "--out", str(out), "--width",
+                            "64", "--height", "64", "--eye", "0", "0", "-2"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 180
+    seen = ""
+    # The progress bar past 0%: the BVH is built (which cannot be cancelled) and the traversals are under way.
+    while not re.search(r"render 64x64: +[1-9]\d*%", seen) and time.monotonic() < deadline:
+        seen += cli.stderr.read(1)
+    cli.send_signal(signal.SIGINT)
+    started = time.monotonic()
+    try:
+        _, rest = cli.communicate(timeout=60)
+    finally:
+        cli.kill()
+    assert cli.returncode == 130, seen + rest
+    assert "cancelled; nothing written" in rest and not out.exists()
+    assert time.monotonic() - started < 5
