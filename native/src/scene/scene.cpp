@@ -57,8 +57,8 @@ uint32_t Scene::add_mesh(std::shared_ptr<const Mesh> mesh) {
 uint32_t Scene::add_instance(InstanceKind kind, uint32_t prototype, const float* matrix, bool lit) {
     const size_t count = kind == InstanceKind::cloud ? clouds_.size() : meshes_.size();
     if (prototype >= count) throw std::out_of_range("instance of an unknown prototype");
-    Instance instance{kind, prototype, affine_from_rows(matrix), {}, lit && kind == InstanceKind::cloud, {}};
-    instance.world_to_object = inverse(instance.object_to_world);
+    Instance instance{kind, prototype, {}, {}, lit && kind == InstanceKind::cloud, {}};
+    place(instance, matrix);
     instances_.push_back(instance);
     bvh_.reset();
     return uint32_t(instances_.size() - 1);
@@ -66,15 +66,46 @@ uint32_t Scene::add_instance(InstanceKind kind, uint32_t prototype, const float*
 
 void Scene::set_instance_matrix(uint32_t id, const float* matrix) {
     if (id >= instances_.size()) throw std::out_of_range("no instance with this id");
-    const Affine object_to_world = affine_from_rows(matrix);
-    const Affine world_to_object = inverse(object_to_world);  // throws before anything changes
     Instance& instance = instances_[id];
-    instance.object_to_world = object_to_world;
-    instance.world_to_object = world_to_object;
+    place(instance, matrix);
     if (bvh_) {
-        bvh_->set_instance_transform(id, object_to_world);
+        bvh_->set_instance_transform(id, instance.object_to_world);
         moved_ = true;
     }
+}
+
+void Scene::place(Instance& instance, const float* matrix) const {
+    const Affine object_to_world = affine_from_rows(matrix);
+    const Affine world_to_object = inverse(object_to_world);
+    const Affine& m = world_to_object;
+    bool invertible = std::isfinite(m.translation.x) && std::isfinite(m.translation.y) && std::isfinite(m.translation.z);
+    for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) invertible = invertible && std::isfinite(m.linear.m[r][c]);
+    if (!invertible) throw std::invalid_argument("instance matrix is not finite and invertible");
+    const Box box = prototype_reach(instance.kind, instance.prototype);
+    const bool empty = !(box.lower.x <= box.upper.x);
+    for (int corner = 0; corner < 8 && !empty; ++corner) {
+        const Vec3 p(corner & 1 ? box.upper.x : box.lower.x, corner & 2 ? box.upper.y : box.lower.y,
+                     corner & 4 ? box.upper.z : box.lower.z);
+        if (!within_reach(object_to_world.point(p)))
+            throw std::invalid_argument("instance matrix places its geometry beyond +-1e18, which the ray tracer "
+                                        "cannot hold");
+    }
+    // Assigned only once both checks passed: a refused matrix changes nothing.
+    instance.object_to_world = object_to_world;
+    instance.world_to_object = world_to_object;
+}
+
+Box Scene::prototype_reach(InstanceKind kind, uint32_t prototype) const {
+    if (kind == InstanceKind::cloud) return clouds_[prototype]->reach();
+    Box box{Vec3(INFINITY, INFINITY, INFINITY), Vec3(-INFINITY, -INFINITY, -INFINITY)};
+    const std::vector<float>& v = meshes_[prototype]->vertices;
+    for (size_t i = 0; i < v.size(); i += 3)
+        for (int a = 0; a < 3; ++a) {
+            box.lower[a] = std::min(box.lower[a], v[i + a]);
+            box.upper[a] = std::max(box.upper[a], v[i + a]);
+        }
+    return box;
 }
 
 void Scene::prepare(const BoundSettings& bounds) {
