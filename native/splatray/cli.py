@@ -1,23 +1,29 @@
-"""Command line: `python -m splatray render SCENE --out image.exr|png [camera and render options]`."""
+"""Command line: `python -m splatray render SCENE --out image.exr|png [camera and render options]`,
+`python -m splatray convert IN OUT [--sh-degree D] [format options]` and `python -m splatray info FILE`."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from tqdm import tqdm
 
 from .camera import Camera
 from .imageio import write_image
-from .io import load
+from .io import FORMATS, SplatFileError, format_of, load, read, save
+from .io.formats import by_suffix, suffixes, writable
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .train.cli import add_train_parser
 
 
+_READ_FORMATS = ", ".join(f"{f.label} {'/'.join(f.suffixes)}" for f in FORMATS)
+
+
 def _add_render_parser(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a splat file to an image",
-                              description="Render a Gaussian scene file (PLY, compressed PLY, .splat, SPZ) to an "
-                                          "EXR (linear RGBA + Z) or PNG/JPEG/TIFF (sRGB) image.")
+                              description=f"Render a Gaussian scene file ({_READ_FORMATS}) to an EXR (linear RGBA "
+                                          "+ Z) or PNG/JPEG/TIFF (sRGB) image.")
     p.add_argument("scene", help="splat file")
     p.add_argument("--out", required=True, help="output image (.exr, .png, .jpg, .tif)")
     p.add_argument("--width", type=int, default=512)
@@ -73,10 +79,81 @@ def _run_render(args) -> int:
     return 0
 
 
+def _add_convert_parser(subparsers) -> None:
+    p = subparsers.add_parser("convert", help="convert a splat file to another format",
+                              description=f"Convert between splat formats, chosen by suffix. Reads: {_READ_FORMATS}. "
+                                          "Writes: " + ", ".join(f"{f.label} {f.suffixes[0]} ({f.quantisation})"
+                                                                 for f in writable()) + ".")
+    p.add_argument("input", help="splat file (or a loose SOG folder)")
+    p.add_argument("output", help="file to write; its suffix picks the format (" + ", ".join(suffixes(writable()))
+                                  + "; a loose SOG is written as FOLDER/meta.json)")
+    p.add_argument("--sh-degree", type=int, choices=range(4), help="keep SH bands up to this degree")
+    for format_ in writable():
+        for option in format_.options:
+            p.add_argument(f"--{format_.name.replace('_', '-')}-{option.name.replace('_', '-')}", type=option.type,
+                           default=option.default, choices=option.choices or None,
+                           dest=f"{format_.name}.{option.name}", help=f"{format_.label}: {option.help}")
+    p.set_defaults(run=_run_convert)
+
+
+def _run_convert(args) -> int:
+    format_ = by_suffix(args.output, writable())
+    if format_ is None:
+        raise SplatFileError(args.output, "the name must end in one of " + ", ".join(suffixes(writable())))
+    cloud = load(args.input)
+    if args.sh_degree is not None and args.sh_degree < cloud.sh_degree:
+        cloud = cloud.with_sh_degree(args.sh_degree)
+    options = {option.name: getattr(args, f"{format_.name}.{option.name}") for option in format_.options}
+    save(cloud, args.output, **options)
+    print(f"{args.output}: {len(cloud):,} Gaussians, SH degree {cloud.sh_degree}, {format_.label}", file=sys.stderr)
+    return 0
+
+
+def _add_info_parser(subparsers) -> None:
+    p = subparsers.add_parser("info", help="describe a splat file",
+                              description="Format, Gaussian count, SH degree, bounds, colour space and bytes per "
+                                          f"Gaussian of a splat file ({_READ_FORMATS}).")
+    p.add_argument("file", help="splat file (or a loose SOG folder)")
+    p.set_defaults(run=_run_info)
+
+
+def _run_info(args) -> int:
+    for line in describe(args.file):
+        print(line)
+    return 0
+
+
+def describe(path) -> list[str]:
+    """The lines `info` prints for a splat file."""
+    decoded = read(path)
+    cloud = decoded.cloud
+    size = _file_bytes(path)
+    low, high = (cloud.means.min(0), cloud.means.max(0)) if len(cloud) else ((0, 0, 0), (0, 0, 0))
+    per_gaussian = f"{size / len(cloud):.2f}" if len(cloud) else "-"
+    return [f"file:         {path}",
+            f"format:       {format_of(path).label}",
+            f"Gaussians:    {len(cloud):,}",
+            f"SH degree:    {cloud.sh_degree}",
+            "bounds:       " + " .. ".join("(" + ", ".join(f"{v:.4g}" for v in corner) + ")" for corner in (low, high)),
+            f"colour space: {decoded.colour_space}",
+            f"bytes:        {size:,} ({per_gaussian} per Gaussian)"]
+
+
+def _file_bytes(path) -> int:
+    """The file's size, or for a loose SOG the sum of its folder's files."""
+    path = Path(path)
+    folder = path if path.is_dir() else path.parent if path.name.lower() == "meta.json" else None
+    if folder is None:
+        return path.stat().st_size
+    return sum(f.stat().st_size for f in folder.iterdir() if f.is_file())
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m splatray", description=__doc__)
     subparsers = parser.add_subparsers(required=True, metavar="COMMAND")
     _add_render_parser(subparsers)
+    _add_convert_parser(subparsers)
+    _add_info_parser(subparsers)
     add_train_parser(subparsers)
     args = parser.parse_args(argv)
     try:

@@ -12,7 +12,7 @@ import plyfile
 import pytest
 
 from splatray.cloud import MIN_SCALE, DegenerateGaussiansWarning, GaussianCloud
-from splatray.io import load, save
+from splatray.io import SplatFileError, load, save
 from splatray.io.encodings import exp_f32, log_f32, logit_f32, sigmoid_f32
 from splatray.transform import quaternions_to_matrices
 from io_fixtures import encode_spz, rewrite_header, spz_extension_record, write_ply_variant
@@ -246,14 +246,14 @@ def test_save_replaces_atomically(sh3_cloud, tmp_path, monkeypatch):
     assert len(load(target)) == len(sh3_cloud)
 
 
-def test_save_rejects_what_ply_cannot_encode(sh3_cloud, tmp_path):
+def test_save_rejects_what_no_format_can_encode(sh3_cloud, tmp_path):
     bad = sh3_cloud.subset(np.arange(10))
     bad.scales[3, 1] = 0
     bad.means[4, 0] = np.nan
     with pytest.raises(ValueError, match=r"sh3_generated\.ply.*'means' has 1 non-finite.*'scales' has 1 values <= 0"):
         save(bad, tmp_path / "bad.ply")
-    with pytest.raises(ValueError, match=r"'\.spz'.*\.ply"):
-        save(sh3_cloud, tmp_path / "out.spz")
+    with pytest.raises(SplatFileError, match=r"out\.splat.*cannot save as 'out\.splat'.*\.ply"):
+        save(sh3_cloud, tmp_path / "out.splat")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -268,22 +268,22 @@ def _copy(splats, tmp_path, name, size=None):
 
 def test_truncated_ply(splats, tmp_path):
     path = _copy(splats, tmp_path, "donut.ply", size=100_000)
-    with pytest.raises(ValueError, match=r"donut\.ply: element 'vertex': the header declares 45624 rows but the "
-                                         r"data ends after 17\d\d \(file truncated"):
+    with pytest.raises(SplatFileError, match=r"donut\.ply: element 'vertex': the header declares 45624 rows, which "
+                                             r"need at least 2554944 bytes of data; the file holds 99639 \(truncated"):
         load(path)
 
 
 def test_truncated_ply_header(splats, tmp_path):
     path = _copy(splats, tmp_path, "donut.ply", size=120)
-    with pytest.raises(ValueError, match=r"donut\.ply: PLY header.*end-of-file"):
+    with pytest.raises(ValueError, match=r"donut\.ply: PLY header: no 'end_header' line"):
         load(path)
 
 
 def test_ply_header_count_that_lies(splats, tmp_path):
     path = _copy(splats, tmp_path, "sh3_generated.ply")
     rewrite_header(path, b"element vertex 9080\n", b"element vertex 9090\n")
-    with pytest.raises(ValueError, match=r"sh3_generated\.ply: element 'vertex': the header declares 9090 rows "
-                                         r"but the data ends after 9080"):
+    with pytest.raises(SplatFileError, match=r"sh3_generated\.ply: element 'vertex': the header declares 9090 "
+                                             r"rows, which need at least 2254320 bytes"):
         load(path)
 
 
@@ -346,8 +346,8 @@ def test_malformed_compressed_ply(splats, tmp_path, broken, message):
 
 def test_truncated_compressed_ply(splats, tmp_path):
     path = _copy(splats, tmp_path, "guitar.compressed.ply", size=1_000_000)
-    with pytest.raises(ValueError, match=r"guitar\.compressed\.ply: element 'vertex': the header declares 90854 "
-                                         r"rows but the data ends after"):
+    with pytest.raises(SplatFileError, match=r"guitar\.compressed\.ply: element 'vertex': the header declares "
+                                             r"90854 rows, which need at least"):
         load(path)
 
 
@@ -510,7 +510,7 @@ def test_spz_wrong_magic_outside_gzip(tmp_path):
 
 
 @pytest.mark.parametrize("version, message", [
-    (3, r"gzip stream is truncated or corrupt"),
+    (3, r"header field 'numPoints': 1000 points need 65000 bytes of attributes, the stream holds \d+ \(trunc"),
     (4, r"stream '\w+': ends at byte \d+, past the end of the file \(\d+ bytes\): truncated"),
 ])
 def test_truncated_spz(sh3_cloud, tmp_path, version, message):
@@ -520,5 +520,5 @@ def test_truncated_spz(sh3_cloud, tmp_path, version, message):
     with pytest.raises(ValueError, match=r"cut\.spz: " + message):
         load(path)
     path.write_bytes(data[:20])
-    with pytest.raises(ValueError, match=r"cut\.spz: (gzip stream is truncated|header: the file holds 20 bytes)"):
+    with pytest.raises(ValueError, match=r"cut\.spz: header: the (stream|file) holds \d+ bytes"):
         load(path)

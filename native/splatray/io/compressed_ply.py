@@ -18,9 +18,11 @@ from __future__ import annotations
 import numpy as np
 import plyfile
 
-from ..cloud import SH_C0, GaussianCloud, sh_coefficient_count
-from .encodings import exp_f32, quaternions_from_smallest_three
+from ..cloud import SH_C0, GaussianCloud, morton_order, sh_coefficient_count
+from .encodings import exp_f32, quaternions_from_smallest_three, smallest_three
+from .files import write_atomically
 from .ply_parsing import columns, element, property_names, sh_from_ply_columns
+from .errors import SplatFileError
 
 CHUNK_SIZE = 256
 _AXES = ("x", "y", "z")
@@ -47,7 +49,7 @@ def decode(ply: plyfile.PlyData, source: str) -> GaussianCloud:
     n = vertex.count
     expected_chunks = -(-n // CHUNK_SIZE)
     if chunks.count != expected_chunks:
-        raise ValueError(f"{source}: element 'chunk': {chunks.count} rows, but {n} vertices need "
+        raise SplatFileError(source, f"element 'chunk': {chunks.count} rows, but {n} vertices need "
                          f"{expected_chunks} chunks of {CHUNK_SIZE}")
     position, rotation, scale, color = columns(vertex, _PACKED, source, dtype=np.uint32).T
     # Each splat's bounds: its chunk's row, repeated.
@@ -89,10 +91,64 @@ def _unpack_rotations(words: np.ndarray) -> np.ndarray:
 def _decode_sh(sh_element: plyfile.PlyElement, n: int, source: str) -> np.ndarray:
     """Channel-major f_rest values (N, M) from the `sh` element's bytes."""
     if sh_element.count != n:
-        raise ValueError(f"{source}: element 'sh': {sh_element.count} rows, expected one per vertex ({n})")
+        raise SplatFileError(source, f"element 'sh': {sh_element.count} rows, expected one per vertex ({n})")
     count = len(sh_element.properties)
     if count not in {3 * (sh_coefficient_count(d) - 1) for d in (1, 2, 3)}:
-        raise ValueError(f"{source}: element 'sh': {count} properties; expected 9, 24 or 45 (SH degree 1..3)")
+        raise SplatFileError(source, f"element 'sh': {count} properties; expected 9, 24 or 45 (SH degree 1..3)")
     quantised = columns(sh_element, [f"f_rest_{i}" for i in range(count)], source, dtype=np.float64)
     unit = np.where(quantised == 0, 0.0, np.where(quantised == 255, 1.0, (quantised + 0.5) / 256))
     return (unit - 0.5) * _SH_RANGE
+
+
+def write_compressed_ply(cloud: GaussianCloud, path) -> None:
+    """Write the cloud as a compressed PLY, atomically. The Gaussians are stored in Morton order (as PlayCanvas
+    writes them), so that each chunk of 256 is compact in space and its bounds are tight: the file's Gaussian i is
+    the cloud's `morton_order(cloud.means)[i]`."""
+    cloud = cloud.subset(morton_order(cloud.means))
+    n = len(cloud)
+    count = -(-n // CHUNK_SIZE)
+    padded = count * CHUNK_SIZE
+
+    def chunked(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-chunk minima and maxima (chunks, C) of `values` (N, C), and each value's fraction within them."""
+        filled = np.concatenate([values, np.repeat(values[-1:], padded - n, axis=0)]) if n else values
+        blocks = filled.reshape(count, CHUNK_SIZE, -1)
+        low, high = blocks.min(1), blocks.max(1)
+        span = np.where(high > low, high - low, 1.0)
+        owner = np.arange(n) // CHUNK_SIZE
+        return np.hstack([low, high]), (values - low[owner]) / span[owner]
+
+    position_bounds, position = chunked(cloud.means.astype(np.float64))
+    scale_bounds, scale = chunked(np.log(cloud.scales.astype(np.float64)))
+    color_bounds, color = chunked(0.5 + SH_C0 * cloud.sh[:, 0, :].astype(np.float64))
+    rgba = np.hstack([color, cloud.opacities[:, None].astype(np.float64)])
+    chunks = np.hstack([position_bounds, scale_bounds, color_bounds]).astype(np.float32)
+
+    vertex = np.empty(n, [(name, "<u4") for name in _PACKED])
+    vertex["packed_position"] = _pack_unorm(position, _FIELDS_11_10_11)
+    vertex["packed_scale"] = _pack_unorm(scale, _FIELDS_11_10_11)
+    vertex["packed_color"] = _pack_unorm(rgba, _FIELDS_8888)
+    vertex["packed_rotation"] = _pack_rotations(cloud.rotations)
+    elements = [plyfile.PlyElement.describe(np.ascontiguousarray(chunks).view(
+                    [(name, "<f4") for name in _BOUNDS + _SCALE_BOUNDS + _COLOR_BOUNDS])[:, 0], "chunk"),
+                plyfile.PlyElement.describe(vertex, "vertex")]
+    if cloud.sh_degree:
+        rest = cloud.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, 3 * (cloud.sh.shape[1] - 1)).astype(np.float64)
+        quantised = np.clip(np.floor((rest / _SH_RANGE + 0.5) * 256), 0, 255).astype(np.uint8)
+        elements.append(plyfile.PlyElement.describe(np.ascontiguousarray(quantised).view(
+            [(f"f_rest_{i}", "u1") for i in range(rest.shape[1])])[:, 0], "sh"))
+    write_atomically(path, plyfile.PlyData(elements, byte_order="<").write)
+
+
+def _pack_unorm(fractions: np.ndarray, fields) -> np.ndarray:
+    """uint32 words holding each column of `fractions` (0..1) rounded to its field's bits."""
+    words = np.zeros(len(fractions), np.uint32)
+    for column, (shift, bits) in enumerate(fields):
+        top = (1 << bits) - 1
+        words |= np.clip(np.round(fractions[:, column] * top), 0, top).astype(np.uint32) << shift
+    return words
+
+
+def _pack_rotations(rotations: np.ndarray) -> np.ndarray:
+    largest, others = smallest_three(rotations)
+    return (largest.astype(np.uint32) << 30) | _pack_unorm(others / np.sqrt(2) + 0.5, _FIELDS_ROTATION)

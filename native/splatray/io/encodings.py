@@ -89,3 +89,16 @@ def quaternions_from_smallest_three(largest: np.ndarray, smaller: np.ndarray) ->
     quaternions[rows, largest] = rebuilt
     quaternions[rows[:, None], others[largest]] = smaller
     return quaternions
+
+
+def smallest_three(quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The "smallest three" code of quaternions (N,4), inverse of quaternions_from_smallest_three: the index (N,)
+    of each one's largest-magnitude component, and its other three components (N,3) in their order, of the
+    unit quaternion signed so that the largest is positive."""
+    q = np.asarray(quaternions, np.float64)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    largest = np.argmax(np.abs(q), axis=1)
+    rows = np.arange(len(q))
+    q *= np.where(q[rows, largest] < 0, -1.0, 1.0)[:, None]
+    others = np.array([[j for j in range(4) if j != i] for i in range(4)])[largest]
+    return largest, q[rows[:, None], others]

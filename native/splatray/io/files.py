@@ -14,15 +14,18 @@ def atomic_path(path) -> Iterator[Path]:
     """A temporary path beside `path` to write to; moved over `path` in one step when the block succeeds.
 
     Readers of `path` see the old file or the complete new one, never a partial write; on any error the
-    temporary file is removed and `path` is untouched.
+    temporary file is removed and `path` is untouched. An OSError (a missing folder, a full disk) names `path`,
+    not the temporary file.
     """
     path = Path(path)
     temporary = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
     try:
         yield temporary
         os.replace(temporary, path)
-    except BaseException:
+    except BaseException as error:
         temporary.unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.errno is not None:
+            raise type(error)(error.errno, error.strerror, os.fspath(path)) from error
         raise
 
 

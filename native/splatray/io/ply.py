@@ -18,6 +18,7 @@ from . import compressed_ply
 from .encodings import exp_f32, log_f32, logit_f32, sigmoid_f32
 from .files import write_atomically
 from .ply_parsing import columns, element, parse_ply, property_names, sh_from_ply_columns
+from .errors import SplatFileError
 
 POSITION = ("x", "y", "z")
 NORMAL = ("nx", "ny", "nz")
@@ -52,20 +53,19 @@ def _f_rest_names(vertex: plyfile.PlyElement, source: str) -> list[str]:
     indices = sorted(int(m.group(1)) for m in map(_F_REST.match, property_names(vertex)) if m)
     count = len(indices)
     if count not in {3 * (sh_coefficient_count(d) - 1) for d in range(4)}:
-        raise ValueError(f"{source}: element 'vertex': {count} f_rest_* properties; expected 0, 9, 24 or 45 "
+        raise SplatFileError(source, f"element 'vertex': {count} f_rest_* properties; expected 0, 9, 24 or 45 "
                          "(SH degree 0..3)")
     if indices != list(range(count)):
         missing = sorted(set(range(count)) - set(indices))
-        raise ValueError(f"{source}: element 'vertex': property 'f_rest_{missing[0]}' is missing "
+        raise SplatFileError(source, f"element 'vertex': property 'f_rest_{missing[0]}' is missing "
                          f"(f_rest_* must be numbered 0..{count - 1})")
     return [f"f_rest_{i}" for i in indices]
 
 
 def write_ply(cloud: GaussianCloud, path) -> None:
     """Write the cloud as a binary little-endian 3DGS PLY (zero normals), atomically."""
-    _check_encodable(cloud)
     n = len(cloud)
-    rest = cloud.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, -1)
+    rest = cloud.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, 3 * (cloud.sh.shape[1] - 1))
     table = np.concatenate([cloud.means, np.zeros((n, 3), np.float32), cloud.sh[:, 0, :], rest,
                             logit_f32(cloud.opacities)[:, None], log_f32(cloud.scales), cloud.rotations], axis=1)
     names = _vertex_properties([f"f_rest_{i}" for i in range(rest.shape[1])], NORMAL)
@@ -73,18 +73,3 @@ def write_ply(cloud: GaussianCloud, path) -> None:
     ply = plyfile.PlyData([plyfile.PlyElement.describe(vertices, "vertex")], byte_order="<")
     write_atomically(path, ply.write)
 
-
-def _check_encodable(cloud: GaussianCloud) -> None:
-    """Reject what a PLY cannot encode (logit and log need opacities in 0..1 and positive scales)."""
-    problems = []
-    for field in ("means", "scales", "rotations", "opacities", "sh"):
-        bad = int((~np.isfinite(getattr(cloud, field))).sum())
-        if bad:
-            problems.append(f"field '{field}' has {bad} non-finite values")
-    if (cloud.scales <= 0).any():
-        problems.append(f"field 'scales' has {int((cloud.scales <= 0).sum())} values <= 0")
-    if ((cloud.opacities < 0) | (cloud.opacities > 1)).any():
-        problems.append("field 'opacities' has values outside 0..1")
-    if problems:
-        raise ValueError(f"{cloud.source}: cannot be saved as PLY: {'; '.join(problems)} "
-                         "(cloud.sanitized() drops or clamps them)")

@@ -15,6 +15,7 @@ import os
 import numpy as np
 
 from ..cloud import GaussianCloud
+from .errors import SplatFileError
 
 RECORD = np.dtype([("position", "<f4", 3), ("scale", "<f4", 3), ("color", "u1", 4), ("rotation", "u1", 4)])
 
@@ -22,9 +23,9 @@ RECORD = np.dtype([("position", "<f4", 3), ("scale", "<f4", 3), ("color", "u1", 
 def read_splat(path, source: str) -> GaussianCloud:
     size = os.path.getsize(path)
     if size == 0:
-        raise ValueError(f"{source}: the file is empty (a .splat holds {RECORD.itemsize} bytes per splat)")
+        raise SplatFileError(source, f"the file is empty (a .splat holds {RECORD.itemsize} bytes per splat)")
     if size % RECORD.itemsize:
-        raise ValueError(f"{source}: size {size} bytes is not a multiple of the {RECORD.itemsize}-byte splat "
+        raise SplatFileError(source, f"size {size} bytes is not a multiple of the {RECORD.itemsize}-byte splat "
                          f"record (truncated by {size % RECORD.itemsize} bytes, or not a .splat)")
     records = np.fromfile(path, dtype=RECORD)
     color = records["color"] / 255.0

@@ -26,6 +26,8 @@ Vendor extensions are skipped, and the antialiasing flag is ignored (it concerns
 from __future__ import annotations
 
 import gzip
+import math
+import os
 import struct
 import zlib
 from dataclasses import dataclass
@@ -36,7 +38,9 @@ import zstandard
 
 from ..cloud import GaussianCloud, sh_coefficient_count
 from ..transform import transform_cloud
-from .encodings import exp_f32, quaternions_from_smallest_three
+from .encodings import exp_f32, quaternions_from_smallest_three, smallest_three
+from .files import write_atomically
+from .errors import SplatFileError
 
 MAGIC = 0x5053474E
 GZIP_MAGIC = b"\x1f\x8b"
@@ -49,6 +53,8 @@ RUB_TO_RDF = np.diag([1.0, -1.0, -1.0, 1.0])
 _LEGACY_HEADER = struct.Struct("<3I4B")
 _NGSP_HEADER = struct.Struct("<3I4BI12x")
 _TOC_ENTRY = struct.Struct("<2Q")
+# Deflate expands at most about 1032-fold; a count needing more than that many bytes per compressed byte lies.
+_DEFLATE_MAX_RATIO = 1032
 
 
 @dataclass(frozen=True)
@@ -68,34 +74,45 @@ class _Header:
 
 def read_spz(path, source: str) -> GaussianCloud:
     """The Gaussians of an SPZ file, in RDF axes, not yet sanitized."""
-    data = Path(path).read_bytes()
+    return decode_spz(Path(path).read_bytes(), source)
+
+
+def decode_spz(data: bytes, source: str) -> GaussianCloud:
+    """The Gaussians of SPZ bytes (a file, or a glTF buffer view), in RDF axes, not yet sanitized."""
     if data[:2] == GZIP_MAGIC:
         header, attributes = _read_gzip(data, source)
     elif data[:4] == NGSP_MAGIC:
         header, attributes = _read_ngsp(data, source)
     else:
-        raise ValueError(f"{source}: wrong magic bytes {data[:4].hex()}: an SPZ file is a gzip stream (1f8b) "
+        raise SplatFileError(source, f"wrong magic bytes {data[:4].hex()}: an SPZ file is a gzip stream (1f8b) "
                          "or starts with 'NGSP'")
     return transform_cloud(_unpack(header, attributes, source), RUB_TO_RDF)
 
 
 def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
+    # Decompressed incrementally: the header first, then only what its count needs, which deflate's largest
+    # ratio must allow, so that no count allocates more than the file could hold.
+    stream = zlib.decompressobj(wbits=16 + zlib.MAX_WBITS)
     try:
-        payload = gzip.decompress(data)
-    except (EOFError, OSError, zlib.error) as error:
-        raise ValueError(f"{source}: gzip stream is truncated or corrupt ({error})") from None
-    if len(payload) < _LEGACY_HEADER.size:
-        raise ValueError(f"{source}: header: the stream holds {len(payload)} bytes, the header needs "
-                         f"{_LEGACY_HEADER.size} (truncated)")
-    magic, version, count, sh_degree, fractional_bits, _flags, _reserved = _LEGACY_HEADER.unpack_from(payload)
-    header = _checked_header(magic, version, LEGACY_VERSIONS, count, sh_degree, fractional_bits, source)
-    sizes = header.attribute_sizes()
-    available = len(payload) - _LEGACY_HEADER.size
-    if available < sum(sizes.values()):
-        raise ValueError(f"{source}: header field 'numPoints': {count} points need {sum(sizes.values())} bytes of "
-                         f"attributes, the stream holds {available} (truncated, or the count is wrong)")
-    # Any bytes after the attributes are vendor extensions: skipped.
-    attributes, offset = {}, _LEGACY_HEADER.size
+        head = stream.decompress(data, _LEGACY_HEADER.size)
+        if len(head) < _LEGACY_HEADER.size:
+            raise SplatFileError(source, f"header: the stream holds {len(head)} bytes, the header needs "
+                                         f"{_LEGACY_HEADER.size} (truncated)")
+        magic, version, count, sh_degree, fractional_bits, _flags, _reserved = _LEGACY_HEADER.unpack_from(head)
+        header = _checked_header(magic, version, LEGACY_VERSIONS, count, sh_degree, fractional_bits, source)
+        sizes = header.attribute_sizes()
+        needed = sum(sizes.values())
+        if needed > _DEFLATE_MAX_RATIO * len(data):
+            raise SplatFileError(source, f"header field 'numPoints': {count} points need {needed} bytes, more "
+                                         f"than {len(data)} compressed bytes can hold (corrupt)")
+        payload = stream.decompress(stream.unconsumed_tail, needed) if needed else b""
+    except zlib.error as error:
+        raise SplatFileError(source, f"gzip stream is truncated or corrupt ({error})") from None
+    if len(payload) < needed:
+        raise SplatFileError(source, f"header field 'numPoints': {count} points need {needed} bytes of "
+                                     f"attributes, the stream holds {len(payload)} (truncated, or the count is wrong)")
+    # Any bytes after the attributes are vendor extensions: not read.
+    attributes, offset = {}, 0
     for name, size in sizes.items():
         attributes[name] = payload[offset:offset + size]
         offset += size
@@ -104,7 +121,7 @@ def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
 
 def _read_ngsp(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
     if len(data) < _NGSP_HEADER.size:
-        raise ValueError(f"{source}: header: the file holds {len(data)} bytes, the header needs "
+        raise SplatFileError(source, f"header: the file holds {len(data)} bytes, the header needs "
                          f"{_NGSP_HEADER.size} (truncated)")
     (magic, version, count, sh_degree, fractional_bits, _flags, stream_count,
      toc_offset) = _NGSP_HEADER.unpack_from(data)
@@ -112,46 +129,46 @@ def _read_ngsp(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
     sizes = header.attribute_sizes()
     streamed = [name for name, size in sizes.items() if size]
     if stream_count != len(streamed):
-        raise ValueError(f"{source}: header field 'numStreams': {stream_count}, expected {len(streamed)} "
+        raise SplatFileError(source, f"header field 'numStreams': {stream_count}, expected {len(streamed)} "
                          f"(one per non-empty attribute: {', '.join(streamed)})")
     toc_end = toc_offset + stream_count * _TOC_ENTRY.size
     if toc_offset < _NGSP_HEADER.size or toc_end > len(data):
-        raise ValueError(f"{source}: header field 'tocByteOffset': {toc_offset} puts the table of contents "
+        raise SplatFileError(source, f"header field 'tocByteOffset': {toc_offset} puts the table of contents "
                          f"outside the file ({len(data)} bytes) or inside the header (truncated, or corrupt)")
     attributes = {name: b"" for name in sizes}
     offset = toc_end
     for i, name in enumerate(streamed):
         compressed, uncompressed = _TOC_ENTRY.unpack_from(data, toc_offset + i * _TOC_ENTRY.size)
         if uncompressed != sizes[name]:
-            raise ValueError(f"{source}: stream '{name}': the table of contents gives {uncompressed} bytes, "
+            raise SplatFileError(source, f"stream '{name}': the table of contents gives {uncompressed} bytes, "
                              f"{count} points need {sizes[name]} (the header count or the table is wrong)")
         if offset + compressed > len(data):
-            raise ValueError(f"{source}: stream '{name}': ends at byte {offset + compressed}, past the end of the "
+            raise SplatFileError(source, f"stream '{name}': ends at byte {offset + compressed}, past the end of the "
                              f"file ({len(data)} bytes): truncated")
-        attributes[name] = _unzstd(data[offset:offset + compressed], sizes[name], f"{source}: stream '{name}'")
+        attributes[name] = _unzstd(data[offset:offset + compressed], sizes[name], source, f"stream '{name}'")
         offset += compressed
     return header, attributes
 
 
 def _checked_header(magic, version, versions, count, sh_degree, fractional_bits, source) -> _Header:
     if magic != MAGIC:
-        raise ValueError(f"{source}: header field 'magic': 0x{magic:08x}, expected 0x{MAGIC:08x} ('NGSP')")
+        raise SplatFileError(source, f"header field 'magic': 0x{magic:08x}, expected 0x{MAGIC:08x} ('NGSP')")
     if version not in versions:
         kind = "a gzip" if versions == LEGACY_VERSIONS else "an NGSP"
-        raise ValueError(f"{source}: header field 'version': {version} is not supported in {kind} SPZ "
+        raise SplatFileError(source, f"header field 'version': {version} is not supported in {kind} SPZ "
                          f"(supported: {', '.join(map(str, versions))})")
     if sh_degree > 3:
-        raise ValueError(f"{source}: header field 'shDegree': {sh_degree} is not supported (0..3)")
+        raise SplatFileError(source, f"header field 'shDegree': {sh_degree} is not supported (0..3)")
     return _Header(version, count, sh_degree, fractional_bits)
 
 
-def _unzstd(chunk: bytes, size: int, where: str) -> bytes:
+def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytes:
     try:
         out = zstandard.ZstdDecompressor().decompress(chunk, max_output_size=size)
     except zstandard.ZstdError as error:
-        raise ValueError(f"{where}: zstd data is truncated or corrupt ({error})") from None
+        raise SplatFileError(source, f"{where}: zstd data is truncated or corrupt ({error})") from None
     if len(out) != size:
-        raise ValueError(f"{where}: decompresses to {len(out)} bytes, expected {size}")
+        raise SplatFileError(source, f"{where}: decompresses to {len(out)} bytes, expected {size}")
     return out
 
 
@@ -190,3 +207,72 @@ def _rotations(raw: bytes, n: int, version: int) -> np.ndarray:
     smaller = np.where(fields & 0x200, -magnitude, magnitude)
     xyzw = quaternions_from_smallest_three((words >> 30).astype(np.intp), smaller)
     return xyzw[:, [3, 0, 1, 2]]
+
+
+# ------------------------------------------------------------------------------------------------- writing
+
+WRITTEN_VERSIONS = (3, 4)
+DEFAULT_FRACTIONAL_BITS = 12
+# Niantic's defaults: band 1 keeps 5 of the 8 bits, bands 2-3 keep 4.
+DEFAULT_SH1_BITS, DEFAULT_SH_REST_BITS = 5, 4
+
+
+def write_spz(cloud: GaussianCloud, path, *, version: int = 4, fractional_bits: int = DEFAULT_FRACTIONAL_BITS,
+              sh1_bits: int = DEFAULT_SH1_BITS, sh_rest_bits: int = DEFAULT_SH_REST_BITS) -> None:
+    """Write the cloud as SPZ (version 4, or 3), atomically."""
+    data = encode_spz(cloud, os.fspath(path), version=version, fractional_bits=fractional_bits,
+                      sh1_bits=sh1_bits, sh_rest_bits=sh_rest_bits)
+    write_atomically(path, lambda stream: stream.write(data))
+
+
+def encode_spz(cloud: GaussianCloud, target: str, *, version: int = 4,
+               fractional_bits: int = DEFAULT_FRACTIONAL_BITS, sh1_bits: int = DEFAULT_SH1_BITS,
+               sh_rest_bits: int = DEFAULT_SH_REST_BITS) -> bytes:
+    """SPZ bytes of an RDF cloud; `target` names the file in errors."""
+    if version not in WRITTEN_VERSIONS:
+        raise SplatFileError(target, f"SPZ version {version} cannot be written (writes {WRITTEN_VERSIONS})")
+    if not 0 <= fractional_bits <= 23:
+        raise SplatFileError(target, f"fractional bits {fractional_bits} outside 0..23")
+    for name, bits in (("sh1_bits", sh1_bits), ("sh_rest_bits", sh_rest_bits)):
+        if not 1 <= bits <= 8:
+            raise SplatFileError(target, f"{name} {bits} outside 1..8")
+    rub = transform_cloud(cloud, RUB_TO_RDF)
+    n = len(rub)
+    fixed = np.round(rub.means.astype(np.float64) * 2.0 ** fractional_bits)
+    limit = 2 ** 23
+    if n and np.abs(fixed).max() >= limit:
+        raise SplatFileError(target, f"field 'means': positions beyond +-{limit / 2 ** fractional_bits:g} do not "
+                                     f"fit SPZ's 24-bit fixed point with {fractional_bits} fractional bits "
+                                     "(fewer fractional bits reach farther)")
+    word = fixed.astype(np.int64) & 0xFFFFFF
+    positions = np.stack([word & 0xFF, (word >> 8) & 0xFF, word >> 16], axis=-1).astype(np.uint8)
+    alphas = _u8(rub.opacities * 255.0)
+    colors = _u8(rub.sh[:, 0, :] * (COLOR_SCALE * 255.0) + 127.5)
+    scales = _u8((np.log(rub.scales.astype(np.float64)) + 10.0) * 16.0)
+    rotations = _smallest_three_words(rub.rotations)
+    coefficient_bits = np.where(np.arange(rub.sh.shape[1] - 1) < 3, sh1_bits, sh_rest_bits)[None, :, None]
+    bucket = 1 << (8 - coefficient_bits)
+    quantised = np.round(rub.sh[:, 1:, :].astype(np.float64) * 128.0) + 128.0
+    sh = np.clip((quantised + bucket // 2) // bucket * bucket, 0, 255).astype(np.uint8)
+    attributes = [a.tobytes() for a in (positions, alphas, colors, scales, rotations, sh)]
+    fields = (MAGIC, version, n, rub.sh_degree, fractional_bits, 0)
+    if version == 3:
+        return gzip.compress(_LEGACY_HEADER.pack(*fields, 0) + b"".join(attributes), compresslevel=6)
+    streams = [(zstandard.ZstdCompressor(level=12).compress(a), len(a)) for a in attributes if a]
+    toc = b"".join(_TOC_ENTRY.pack(len(c), size) for c, size in streams)
+    return _NGSP_HEADER.pack(*fields, len(streams), _NGSP_HEADER.size) + toc + b"".join(c for c, _ in streams)
+
+
+def _u8(values) -> np.ndarray:
+    return np.clip(np.round(values), 0, 255).astype(np.uint8)
+
+
+def _smallest_three_words(rotations: np.ndarray) -> np.ndarray:
+    """Version 3+ rotation words: the index of the largest of x y z w in the top 2 bits, then each other
+    component as a sign bit and 9 bits of magnitude / (1/sqrt 2), in x y z w order."""
+    largest, others = smallest_three(rotations[:, [1, 2, 3, 0]])
+    words = largest.astype(np.uint32)
+    for column in range(3):
+        magnitude = np.minimum(np.round(np.abs(others[:, column]) / math.sqrt(0.5) * 0x1FF), 0x1FF)
+        words = words << 10 | (others[:, column] < 0).astype(np.uint32) << 9 | magnitude.astype(np.uint32)
+    return words.astype("<u4")
