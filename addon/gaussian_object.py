@@ -187,11 +187,8 @@ def import_file(filepath: str, file_axes: str = "RDF", name: str | None = None):
 
 
 def _object_name(filepath) -> str:
-    name = os.path.basename(os.fspath(filepath))
-    for suffix in (".compressed.ply", ".ply", ".splat", ".spz"):
-        if name.lower().endswith(suffix):
-            return name[: -len(suffix)] or name
-    return name
+    from splatray.io.formats import stem
+    return stem(os.path.basename(os.path.normpath(os.fspath(filepath))))
 
 
 def transform(cloud, matrix):

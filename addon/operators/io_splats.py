@@ -8,10 +8,12 @@ import time
 import bpy
 from bpy.props import CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
+from splatray.io import formats
 
 from .. import gaussian_object as go
 
-FILE_GLOB = "*.ply;*.splat;*.spz"
+FILE_GLOB = formats.file_glob()
+EXPORT_GLOB = formats.file_glob(formats.writable())
 EXPORT_AXES_ITEMS = ((("AUTO", "As Imported", "The axes of the file the first object was imported from"),)
                      + go.AXES_ITEMS)
 
@@ -75,7 +77,7 @@ class SPLATRAY_OT_export_splats(bpy.types.Operator, ExportHelper):
     bl_options = {"REGISTER", "PRESET"}
 
     filename_ext = ".ply"
-    filter_glob: StringProperty(default="*.ply", options={"HIDDEN"})
+    filter_glob: StringProperty(default=EXPORT_GLOB, options={"HIDDEN"})
     file_axes: EnumProperty(name="File Axes", items=EXPORT_AXES_ITEMS, default="AUTO",
                             description="The axis convention written to the file")
 
@@ -124,7 +126,7 @@ class SPLATRAY_FH_splats(bpy.types.FileHandler):
     bl_idname = "SPLATRAY_FH_splats"
     bl_label = "Gaussian Splats"
     bl_import_operator = "splatray.import_splats"
-    bl_file_extensions = ".ply;.splat;.spz"
+    bl_file_extensions = formats.file_extensions()
 
     @classmethod
     def poll_drop(cls, context):
@@ -132,11 +134,11 @@ class SPLATRAY_FH_splats(bpy.types.FileHandler):
 
 
 def menu_import(self, context):
-    self.layout.operator(SPLATRAY_OT_import_splats.bl_idname, text="Gaussian Splats (.ply, .splat, .spz)")
+    self.layout.operator(SPLATRAY_OT_import_splats.bl_idname, text=f"Gaussian Splats {formats.menu_label()}")
 
 
 def menu_export(self, context):
-    self.layout.operator(SPLATRAY_OT_export_splats.bl_idname, text="Gaussian Splats (.ply)")
+    self.layout.operator(SPLATRAY_OT_export_splats.bl_idname, text=f"Gaussian Splats {formats.menu_label(formats.writable())}")
 
 
 CLASSES = (SPLATRAY_OT_import_splats, SPLATRAY_OT_export_splats, SPLATRAY_FH_splats)
