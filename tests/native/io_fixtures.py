@@ -117,3 +117,84 @@ def _smallest_three(xyzw) -> bytes:
         field = ((q[:, i] < 0).astype(np.uint32) << 9) | magnitude
         words = np.where(other, (words << 10) | field, words)
     return words.astype("<u4").tobytes()
+
+
+# ---------------------------------------------------------------------------------------------- glTF writer
+
+GLTF_TYPES = {"f4": 5126, "i1": 5120, "u1": 5121, "i2": 5122, "u2": 5123, "u4": 5125}
+
+
+def gltf_quantise(values, component: str, normalized: bool):
+    """Values as glTF stores them in `component` ("f4", "i1", "u2", ...), normalised integers rounded the way
+    glTF's decoding (c / max, clamped at -1) inverts; and the values that decoding gives back."""
+    values = np.asarray(values, np.float64)
+    if component == "f4":
+        stored = values.astype("<f4")
+        return stored, stored.astype(np.float64)
+    top = np.iinfo(np.dtype(component)).max
+    stored = np.round(values * top if normalized else values).astype(component)
+    decoded = stored.astype(np.float64)
+    return stored, np.maximum(decoded / top, -1.0) if normalized else decoded
+
+
+def build_glb(attributes: dict, *, node=None, colour_space=None, stride_padding=0, sparse=None, extra_nodes=(),
+              spz_bytes=None, as_gltf_uri=False):
+    """A glTF document with one POINTS primitive whose attributes are {name: (stored array (N,C), normalized)};
+    `node`: the node's TRS/matrix fields; `stride_padding`: bytes between rows (byteStride); `sparse`:
+    {name: (indices, stored values)} replacing rows; `spz_bytes`: the primitive is SPZ-compressed instead.
+    Returns GLB bytes, or (document, binary) for a .gltf with a data URI when `as_gltf_uri`."""
+    import base64
+    import json
+
+    binary, views, accessors, mapping = bytearray(), [], [], {}
+
+    def add_view(data: bytes, stride=None) -> int:
+        binary.extend(b"\0" * (-len(binary) % 4))
+        view = {"buffer": 0, "byteOffset": len(binary), "byteLength": len(data)}
+        if stride:
+            view["byteStride"] = stride
+        views.append(view)
+        binary.extend(data)
+        return len(views) - 1
+
+    for name, (stored, normalized) in attributes.items():
+        stored = np.asarray(stored)
+        stored = stored.reshape(len(stored), -1)
+        width, itemsize = stored.shape[1], stored.dtype.itemsize
+        row = width * itemsize
+        stride = row + stride_padding if stride_padding else None
+        if stride and stride % 4:
+            stride += 4 - stride % 4
+        rows = np.zeros((len(stored), stride or row), np.uint8)
+        rows[:, :row] = stored.astype(stored.dtype.newbyteorder("<")).view(np.uint8).reshape(len(stored), row)
+        accessor = {"bufferView": add_view(rows.tobytes(), stride), "componentType": GLTF_TYPES[stored.dtype.str[1:]],
+                    "count": len(stored), "type": "SCALAR" if width == 1 else f"VEC{width}"}
+        if normalized:
+            accessor["normalized"] = True
+        if sparse and name in sparse:
+            indices, values = sparse[name]
+            accessor["sparse"] = {"count": len(indices),
+                                  "indices": {"bufferView": add_view(np.asarray(indices, "<u2").tobytes()),
+                                              "componentType": 5123},
+                                  "values": {"bufferView": add_view(np.asarray(values).astype(
+                                      stored.dtype.newbyteorder("<")).tobytes())}}
+        mapping[name] = len(accessors)
+        accessors.append(accessor)
+    extension = {"kernel": "ellipse"}
+    if colour_space:
+        extension["colorSpace"] = colour_space
+    primitive = {"mode": 0, "attributes": mapping, "extensions": {"KHR_gaussian_splatting": extension}}
+    if spz_bytes is not None:
+        extension["extensions"] = {"KHR_gaussian_splatting_compression_spz": {"bufferView": add_view(spz_bytes)}}
+    nodes = [dict(node or {}, mesh=0)] + list(extra_nodes)
+    binary.extend(b"\0" * (-len(binary) % 4))
+    document = {"asset": {"version": "2.0"}, "extensionsUsed": ["KHR_gaussian_splatting"], "scene": 0,
+                "scenes": [{"nodes": [0]}], "nodes": nodes, "meshes": [{"primitives": [primitive]}],
+                "buffers": [{"byteLength": len(binary)}], "bufferViews": views, "accessors": accessors}
+    if as_gltf_uri:
+        document["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(binary).decode()
+        return json.dumps(document).encode()
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", len(binary), b"BIN\0") + bytes(binary)
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body

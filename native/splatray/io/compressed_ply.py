@@ -112,7 +112,7 @@ def write_compressed_ply(cloud: GaussianCloud, path) -> None:
     def chunked(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-chunk minima and maxima (chunks, C) of `values` (N, C), and each value's fraction within them."""
         filled = np.concatenate([values, np.repeat(values[-1:], padded - n, axis=0)]) if n else values
-        blocks = filled.reshape(count, CHUNK_SIZE, -1)
+        blocks = filled.reshape(count, CHUNK_SIZE, values.shape[1])
         low, high = blocks.min(1), blocks.max(1)
         span = np.where(high > low, high - low, 1.0)
         owner = np.arange(n) // CHUNK_SIZE

@@ -251,9 +251,9 @@ def encode_spz(cloud: GaussianCloud, target: str, *, version: int = 4,
     scales = _u8((np.log(rub.scales.astype(np.float64)) + 10.0) * 16.0)
     rotations = _smallest_three_words(rub.rotations)
     coefficient_bits = np.where(np.arange(rub.sh.shape[1] - 1) < 3, sh1_bits, sh_rest_bits)[None, :, None]
-    bucket = 1 << (8 - coefficient_bits)
-    quantised = np.round(rub.sh[:, 1:, :].astype(np.float64) * 128.0) + 128.0
-    sh = np.clip((quantised + bucket // 2) // bucket * bucket, 0, 255).astype(np.uint8)
+    bucket = 1 << (8 - coefficient_bits)  # divides 128, so the buckets' levels include 128 (zero)
+    quantised = np.round(rub.sh[:, 1:, :].astype(np.float64) * 128.0 / bucket) * bucket + 128.0
+    sh = np.clip(quantised, 0, 255).astype(np.uint8)
     attributes = [a.tobytes() for a in (positions, alphas, colors, scales, rotations, sh)]
     fields = (MAGIC, version, n, rub.sh_degree, fractional_bits, 0)
     if version == 3:
