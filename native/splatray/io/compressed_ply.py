@@ -95,9 +95,10 @@ def _decode_sh(sh_element: plyfile.PlyElement, n: int, source: str) -> np.ndarra
     count = len(sh_element.properties)
     if count not in {3 * (sh_coefficient_count(d) - 1) for d in (1, 2, 3)}:
         raise SplatFileError(source, f"element 'sh': {count} properties; expected 9, 24 or 45 (SH degree 1..3)")
-    quantised = columns(sh_element, [f"f_rest_{i}" for i in range(count)], source, dtype=np.float64)
-    unit = np.where(quantised == 0, 0.0, np.where(quantised == 255, 1.0, (quantised + 0.5) / 256))
-    return (unit - 0.5) * _SH_RANGE
+    codes = np.arange(256)
+    unit = np.where(codes == 0, 0.0, np.where(codes == 255, 1.0, (codes + 0.5) / 256))
+    values = ((unit - 0.5) * _SH_RANGE).astype(np.float32)
+    return values[columns(sh_element, [f"f_rest_{i}" for i in range(count)], source, dtype=np.uint8)]
 
 
 def write_compressed_ply(cloud: GaussianCloud, path) -> None:

@@ -27,7 +27,7 @@ from ..cloud import GaussianCloud
 from ..transform import transform_cloud
 from .errors import SplatFileError
 from .files import write_atomically
-from .spz import RUB_TO_RDF, decode_spz
+from .spz import decode_spz, turn_rub_rdf
 
 GLB_MAGIC = b"glTF"
 EXTENSION = "KHR_gaussian_splatting"
@@ -132,11 +132,14 @@ class _Document:
                                                                    f"{', '.join(COLOUR_SPACES)}")
                 spaces.add(space)
                 cloud = self.primitive(primitive, extension, where)
-                parts.append(transform_cloud(cloud, RUB_TO_RDF @ world))
+                placed = cloud if np.array_equal(world, np.eye(4)) else transform_cloud(cloud, world)
+                parts.append(turn_rub_rdf(placed))
         if not parts:
             self.fail("glTF", f"no POINTS primitive with the '{EXTENSION}' extension in the scene")
         if len(spaces) > 1:
             self.fail("glTF", f"primitives in different colour spaces ({', '.join(sorted(spaces))})")
+        if len(parts) == 1:
+            return parts[0], spaces.pop()
         degree = max(c.sh_degree for c in parts)
         parts = [c.with_sh_degree(degree) for c in parts]
         cloud = GaussianCloud(*(np.concatenate([getattr(c, f) for c in parts])
@@ -201,7 +204,7 @@ class _Document:
         if compressed is not None:
             name, spz = compressed
             view = self.buffer_view(spz.get("bufferView"), f"{where} extension '{name}' field 'bufferView'")
-            return transform_cloud(decode_spz(bytes(view), self.source), RUB_TO_RDF)  # back to glTF's axes
+            return turn_rub_rdf(decode_spz(bytes(view), self.source))  # back to glTF's axes
         attributes = primitive.get("attributes")
         if not isinstance(attributes, dict):
             self.fail(where, "field 'attributes' is missing")
@@ -235,7 +238,7 @@ class _Document:
                              source=self.source)
 
     def accessor(self, index, width: int, where: str) -> np.ndarray:
-        """The accessor's values (count, width) as float64, normalised integers mapped to -1..1 or 0..1."""
+        """The accessor's values (count, width) as float32, normalised integers mapped to -1..1 or 0..1."""
         accessor = self.item("accessors", index, where)
         where = f"{where} (accessor {index})"
         kind = accessor.get("type")
@@ -258,16 +261,15 @@ class _Document:
                                  f"need {end} bytes; the buffer view holds {len(view)}")
             raw = np.ndarray((count, width), dtype, view, offset, (stride, dtype.itemsize)) if count else \
                 np.zeros((0, width), dtype)
-            values = raw.astype(np.float64)
+            values = raw.astype(np.float32)
         else:
-            values = np.zeros((count, width))
+            values = np.zeros((count, width), np.float32)
         if "sparse" in accessor:
             self.apply_sparse(values, accessor["sparse"], dtype, width, where)
         if accessor.get("normalized"):
             if dtype.kind == "f" or dtype == np.uint32:
                 self.fail(where, f"'normalized' is not allowed on {dtype.name} components")
-            top = float(np.iinfo(dtype).max)
-            values = np.maximum(values / top, -1.0)
+            values = np.maximum(values / np.float32(np.iinfo(dtype).max), np.float32(-1.0))
         return values
 
     def apply_sparse(self, values: np.ndarray, sparse, dtype, width: int, where: str) -> None:
@@ -291,7 +293,7 @@ class _Document:
         if offset + count * width * dtype.itemsize > len(view):
             self.fail(where, f"{count} values need {offset + count * width * dtype.itemsize} bytes; the buffer view "
                              f"holds {len(view)}")
-        return np.frombuffer(view, dtype, count * width, offset).reshape(count, width).astype(np.float64)
+        return np.frombuffer(view, dtype, count * width, offset).reshape(count, width).astype(np.float32)
 
     def buffer_view(self, index, where: str) -> memoryview:
         view = self.item("bufferViews", index, where)
@@ -340,7 +342,7 @@ def write_glb(cloud: GaussianCloud, path, *, colour_space: str = SRGB) -> None:
     """Write the cloud as a .glb: one POINTS primitive with float accessors, atomically."""
     if colour_space not in COLOUR_SPACES:
         raise SplatFileError(path, f"colour space {colour_space!r} is not one of {', '.join(COLOUR_SPACES)}")
-    gltf = transform_cloud(cloud, RUB_TO_RDF)  # the turn is its own inverse
+    gltf = turn_rub_rdf(cloud)
     columns = {"POSITION": gltf.means, PREFIX + "ROTATION": gltf.rotations[:, [1, 2, 3, 0]],
                PREFIX + "SCALE": gltf.scales, PREFIX + "OPACITY": gltf.opacities[:, None]}
     for k in range(gltf.sh.shape[1]):

@@ -25,6 +25,7 @@ import json
 import math
 import os
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -153,9 +154,17 @@ def _decode(meta_json: dict, member, source: str) -> GaussianCloud:
     else:
         count = meta.integer("count", low=0, high=MAX_PIXELS)
 
+    # The images decode in parallel (libwebp releases the GIL); their bytes are read first, in order.
+    wanted = [(key, index) for key, count in (("means", 2), ("quats", 1), ("scales", 1), ("sh0", 1), ("shN", 2))
+              if key != "shN" or meta.get("shN", optional=True) for index in range(count)]
+    named = {(key, index): meta.files(key, index + 1)[index] for key, index in wanted}
+    data = {key: member(name) for key, name in named.items()}
+    with ThreadPoolExecutor(max_workers=len(data)) as pool:
+        decoded = dict(zip(data, pool.map(lambda key: decode_webp(data[key], f"{key[0]} image '{named[key]}'",
+                                                                  source), data)))
+
     def picture(key: str, index: int) -> tuple[np.ndarray, str]:
-        name = meta.files(key, index + 1)[index]
-        return decode_webp(member(name), f"{key} image '{name}'", source), name
+        return decoded[key, index], named[key, index]
 
     def image(key: str, index: int = 0) -> np.ndarray:
         """One RGBA row (N, 4) per Gaussian."""
@@ -343,11 +352,15 @@ def _smallest_three_bytes(rotations: np.ndarray) -> np.ndarray:
 
 
 def codebook(values: np.ndarray, size: int = 256, iterations: int = 8) -> np.ndarray:
-    """`size` sorted levels for the values (any shape), by Lloyd's 1-D k-means from their quantiles."""
+    """`size` sorted levels for the values (any shape), by Lloyd's 1-D k-means from evenly spaced levels.
+
+    The even start keeps levels over the whole range: started from the quantiles, the few largest scales of the
+    seal fell 1.6 in log scale from their level, and its SOG rendered at 25 dB instead of 55.
+    """
     flat = np.sort(np.asarray(values, np.float64).ravel())
     if not flat.size:
         return np.zeros(size)
-    levels = np.quantile(flat, (np.arange(size) + 0.5) / size)
+    levels = np.linspace(flat[0], flat[-1], size)
     for _ in range(iterations):
         owner = np.searchsorted((levels[1:] + levels[:-1]) / 2, flat)
         sums, counts = np.bincount(owner, flat, size), np.bincount(owner, minlength=size)

@@ -37,7 +37,7 @@ import numpy as np
 import zstandard
 
 from ..cloud import GaussianCloud, sh_coefficient_count
-from ..transform import transform_cloud
+from ..sh import sh_rotation_matrices
 from .encodings import exp_f32, quaternions_from_smallest_three, smallest_three
 from .files import write_atomically
 from .errors import SplatFileError
@@ -49,6 +49,9 @@ LEGACY_VERSIONS = (2, 3)
 NGSP_VERSIONS = (4,)
 COLOR_SCALE = 0.15
 RUB_TO_RDF = np.diag([1.0, -1.0, -1.0, 1.0])
+# Under that turn each real SH basis function keeps or flips its sign: exact, unlike a general rotation.
+_TURN_SH_SIGNS = np.concatenate([[1.0]] + [np.round(np.diag(m)) for m in
+                                           sh_rotation_matrices(RUB_TO_RDF[:3, :3], 3)]).astype(np.float32)
 
 _LEGACY_HEADER = struct.Struct("<3I4B")
 _NGSP_HEADER = struct.Struct("<3I4BI12x")
@@ -86,7 +89,15 @@ def decode_spz(data: bytes, source: str) -> GaussianCloud:
     else:
         raise SplatFileError(source, f"wrong magic bytes {data[:4].hex()}: an SPZ file is a gzip stream (1f8b) "
                          "or starts with 'NGSP'")
-    return transform_cloud(_unpack(header, attributes, source), RUB_TO_RDF)
+    return turn_rub_rdf(_unpack(header, attributes, source))
+
+
+def turn_rub_rdf(cloud: GaussianCloud) -> GaussianCloud:
+    """The cloud turned 180 degrees about x, RUB <-> RDF (its own inverse), exactly: signs flip, nothing rounds.
+    A Gaussian's rotation R becomes T R (T the turn), which as a quaternion is (0, 1, 0, 0) q."""
+    w, x, y, z = cloud.rotations.T
+    return GaussianCloud(cloud.means * np.float32([1, -1, -1]), cloud.scales, np.stack([-x, w, -z, y], axis=1),
+                         cloud.opacities, cloud.sh * _TURN_SH_SIGNS[:cloud.sh.shape[1], None], source=cloud.source)
 
 
 def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
@@ -173,18 +184,20 @@ def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytes:
 
 
 def _unpack(header: _Header, attributes: dict[str, bytes], source: str) -> GaussianCloud:
-    """The decoded attributes, still in the file's RUB axes."""
+    """The decoded attributes, still in the file's RUB axes. Each byte attribute decodes through a 256-entry
+    table (computed in float64, rounded once to float32)."""
     n = header.count
-    colors = np.frombuffer(attributes["colors"], np.uint8).reshape(n, 3)
-    dc = (colors / 255.0 - 0.5) / COLOR_SCALE
+    codes = np.arange(256)
+    dc = ((codes / 255.0 - 0.5) / COLOR_SCALE).astype(np.float32)
+    sh = ((codes - 128.0) / 128.0).astype(np.float32)
+    colors = np.frombuffer(attributes["colors"], np.uint8).reshape(n, 1, 3)
     rest = np.frombuffer(attributes["sh"], np.uint8).reshape(n, sh_coefficient_count(header.sh_degree) - 1, 3)
-    rest = (rest - 128.0) / 128.0
     return GaussianCloud(
         _fixed_point_positions(attributes["positions"], n, header.fractional_bits),
-        exp_f32(np.frombuffer(attributes["scales"], np.uint8).reshape(n, 3) / 16.0 - 10.0),
+        exp_f32(codes / 16.0 - 10.0)[np.frombuffer(attributes["scales"], np.uint8).reshape(n, 3)],
         _rotations(attributes["rotations"], n, header.version),
-        np.frombuffer(attributes["alphas"], np.uint8) / 255.0,
-        np.concatenate([dc[:, None, :], rest], axis=1),
+        (codes / 255.0).astype(np.float32)[np.frombuffer(attributes["alphas"], np.uint8)],
+        np.concatenate([dc[colors], sh[rest]], axis=1),
         source=source)
 
 
@@ -236,7 +249,7 @@ def encode_spz(cloud: GaussianCloud, target: str, *, version: int = 4,
     for name, bits in (("sh1_bits", sh1_bits), ("sh_rest_bits", sh_rest_bits)):
         if not 1 <= bits <= 8:
             raise SplatFileError(target, f"{name} {bits} outside 1..8")
-    rub = transform_cloud(cloud, RUB_TO_RDF)
+    rub = turn_rub_rdf(cloud)
     n = len(rub)
     fixed = np.round(rub.means.astype(np.float64) * 2.0 ** fractional_bits)
     limit = 2 ** 23
@@ -258,7 +271,7 @@ def encode_spz(cloud: GaussianCloud, target: str, *, version: int = 4,
     fields = (MAGIC, version, n, rub.sh_degree, fractional_bits, 0)
     if version == 3:
         return gzip.compress(_LEGACY_HEADER.pack(*fields, 0) + b"".join(attributes), compresslevel=6)
-    streams = [(zstandard.ZstdCompressor(level=12).compress(a), len(a)) for a in attributes if a]
+    streams = [(zstandard.ZstdCompressor(level=3).compress(a), len(a)) for a in attributes if a]
     toc = b"".join(_TOC_ENTRY.pack(len(c), size) for c, size in streams)
     return _NGSP_HEADER.pack(*fields, len(streams), _NGSP_HEADER.size) + toc + b"".join(c for c, _ in streams)
 
