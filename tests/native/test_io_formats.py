@@ -73,7 +73,8 @@ def test_formats_table_drives_suffixes_help_and_addon_filters():
             assert formats.by_suffix(f"scene{suffix}" if suffix.startswith(".") else suffix) is format_
             assert (f"*{suffix}" if suffix.startswith(".") else suffix) in glob.split(";")
     assert formats.by_suffix("guitar.COMPRESSED.PLY").name == "compressed_ply"
-    assert formats.stem("guitar.compressed.ply") == "guitar" and formats.stem("seal.splat") == "seal"
+    assert formats.stem("guitar.compressed.ply") == "guitar" and formats.stem("a/seal.splat") == "seal"
+    assert formats.stem("scenes/logo/meta.json") == "logo" and formats.stem("scenes/logo/") == "logo"
     assert {f.name for f in formats.writable()} == {"ply", "compressed_ply", "spz", "sog", "sog_loose", "glb"}
     assert ".splat" in formats.file_extensions() and "meta.json" not in formats.file_extensions()
     help_text = io.StringIO()

@@ -7,7 +7,9 @@ here.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 from ..cloud import GaussianCloud
@@ -101,12 +103,17 @@ def by_suffix(name: str, formats=FORMATS) -> Format | None:
     return max(matches, key=lambda match: match[0])[1] if matches else None
 
 
-def stem(name: str) -> str:
-    """The file name without its format suffix ("guitar.compressed.ply" -> "guitar")."""
+def stem(path) -> str:
+    """The scene's name: the file name without its format suffix ("guitar.compressed.ply" -> "guitar"), or a
+    loose SOG's folder name."""
+    path = Path(os.path.normpath(os.fspath(path)))
+    name = path.name
     format_ = by_suffix(name)
     if format_ is None:
         return name
     suffix = max((s for s in format_.suffixes if name.lower().endswith(s)), key=len)
+    if not suffix.startswith("."):  # the file is the format's fixed name (a loose SOG's meta.json)
+        return path.parent.name or name
     return name[: -len(suffix)] or name
 
 
