@@ -188,7 +188,7 @@ def import_file(filepath: str, file_axes: str = "RDF", name: str | None = None):
 
 def _object_name(filepath) -> str:
     from splatray.io.formats import stem
-    return stem(os.path.basename(os.path.normpath(os.fspath(filepath))))
+    return stem(filepath)
 
 
 def transform(cloud, matrix):
