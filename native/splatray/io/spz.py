@@ -58,6 +58,7 @@ _NGSP_HEADER = struct.Struct("<3I4BI12x")
 _TOC_ENTRY = struct.Struct("<2Q")
 # Deflate expands at most about 1032-fold; a count needing more than that many bytes per compressed byte lies.
 _DEFLATE_MAX_RATIO = 1032
+_STREAM_PIECE = 1 << 24
 
 
 @dataclass(frozen=True)
@@ -174,13 +175,20 @@ def _checked_header(magic, version, versions, count, sh_degree, fractional_bits,
 
 
 def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytes:
+    # A stream reader's output grows with what the data really holds, so a lying size allocates nothing.
     try:
-        out = zstandard.ZstdDecompressor().decompress(chunk, max_output_size=size)
+        out = bytearray()
+        with zstandard.ZstdDecompressor().stream_reader(chunk) as reader:
+            while len(out) < size:
+                piece = reader.read(min(size - len(out), _STREAM_PIECE))
+                if not piece:
+                    break
+                out += piece
     except zstandard.ZstdError as error:
         raise SplatFileError(source, f"{where}: zstd data is truncated or corrupt ({error})") from None
     if len(out) != size:
         raise SplatFileError(source, f"{where}: decompresses to {len(out)} bytes, expected {size}")
-    return out
+    return bytes(out)
 
 
 def _unpack(header: _Header, attributes: dict[str, bytes], source: str) -> GaussianCloud:
