@@ -557,3 +557,12 @@ def test_ascii_ply_declaring_1e8_vertices_in_90_kb_is_refused_before_allocating(
         load(path)
     assert tracemalloc.get_traced_memory()[1] < 20e6
     tracemalloc.stop()
+
+
+def test_ascii_declared_over_binary_data(sh3, tmp_path):
+    path = tmp_path / "lie.ply"
+    save(sh3.subset(np.arange(100)), path)
+    data = path.read_bytes()
+    path.write_bytes(data.replace(b"format binary_little_endian 1.0", b"format ascii 1.0", 1))
+    with pytest.raises(SplatFileError, match=r"lie\.ply: (PLY data|element 'vertex')"):
+        load(path)
