@@ -336,11 +336,8 @@ def convert_representation(old, native: bool) -> list:
 
 
 def _object_name(filepath) -> str:
-    name = os.path.basename(os.fspath(filepath))
-    for suffix in (".compressed.ply", ".ply", ".splat", ".spz"):
-        if name.lower().endswith(suffix):
-            return name[: -len(suffix)] or name
-    return name
+    from splatray.io.formats import stem
+    return stem(filepath)
 
 
 # ---------------------------------------------------------------------------------------------------- display
