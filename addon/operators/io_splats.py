@@ -75,13 +75,14 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
 
 
 class SPLATRAY_OT_export_splats(bpy.types.Operator, ExportHelper):
-    """Export the selected Gaussian objects, with their transforms baked in, as one 3DGS PLY"""
+    """Export the selected Gaussian objects, with their transforms baked in, as one file (its suffix picks the format)"""
 
     bl_idname = "splatray.export_splats"
     bl_label = "Export Gaussian Splats"
     bl_options = {"REGISTER", "PRESET"}
 
     filename_ext = ".ply"
+    check_extension = None  # the suffix the user types picks the format (splatray.io.formats), .ply by default
     filter_glob: StringProperty(default=EXPORT_GLOB, options={"HIDDEN"})
     file_axes: EnumProperty(name="File Axes", items=EXPORT_AXES_ITEMS, default="AUTO",
                             description="The axis convention written to the file")
