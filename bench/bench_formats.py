@@ -6,8 +6,10 @@
 For each format of splatray.io.FORMATS that has a writer:
   bytes/G    file size / Gaussians, for the 1 M SH-3 cloud (random, so the entropy coders find little to share:
              an upper end) and for the seal (a real capture, SH 0)
-  save, load median wall seconds of sr.save / sr.load of the 1 M cloud (load includes sanitizing); the floor of
-             issue 20 is a load under 2 s in every format
+  save, load wall seconds of sr.save / sr.load of the 1 M cloud (load includes sanitizing), the median of
+             REPEATS runs, and the process's CPU seconds beside them: on a shared machine the wall clock also measures
+             the neighbours, while CPU seconds of the (mostly single-threaded) readers stay what a quiet machine's
+             wall clock would show. The floor of issue 20 is a load under 2 s in every format
   PSNR       of the seal saved in that format, loaded and rendered, against the same view of the seal written as
              PLY (lossless: PLY's own PSNR is infinite); 256x256, kbuffer, 4 spp, seeded
 The baseline is PLY in the same run: load and save are also given as ratios to it. About 3 minutes on a quiet
@@ -17,6 +19,7 @@ machine. Writes bench_formats.{json,md,png} into docs/ (or --out).
 from __future__ import annotations
 
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -28,7 +31,7 @@ from splatray.io import formats
 
 NAME = "bench_formats"
 SEAL = "splats/seal.splat"
-REPEATS = 3
+REPEATS = 1  # 1 M Gaussians: one run of each (about 2 minutes on a quiet machine)
 IMAGE = 256
 
 
@@ -58,6 +61,18 @@ def psnr(image: np.ndarray, reference: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(1 / mse)
 
 
+def timed_both(fn, *args) -> tuple[float, float]:
+    """(wall seconds, this process's CPU seconds) of fn(*args)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn(*args)
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def medians(fn, *args) -> tuple[float, float]:
+    runs = [timed_both(fn, *args) for _ in range(REPEATS)]
+    return common.median([r[0] for r in runs]), common.median([r[1] for r in runs])
+
+
 def main() -> None:
     quick, out = common.bench_arguments(__doc__, "100 k Gaussians instead of 1 M")
     n = 100_000 if quick else 1_000_000
@@ -72,8 +87,8 @@ def main() -> None:
         reference = None
         for format_ in sorted(formats.writable(), key=lambda f: f.name != "ply"):  # PLY first: the baseline
             path = target(folder, format_, "big")
-            save_s = common.median([common.timed(sr.save, big, path)[1] for _ in range(REPEATS)])
-            load_s = common.median([common.timed(sr.load, path)[1] for _ in range(REPEATS)])
+            save_s, save_cpu = medians(sr.save, big, path)
+            load_s, load_cpu = medians(sr.load, path)
             big_bytes = size_of(path)
             seal_path = target(folder, format_, "seal")
             sr.save(seal, seal_path)
@@ -81,23 +96,26 @@ def main() -> None:
             reference = image if reference is None else reference
             rows.append({"format": format_.label, "suffix": format_.suffixes[0],
                          "bytes/G (1M SH3)": big_bytes / n, "bytes/G (seal)": size_of(seal_path) / len(seal),
-                         "save s": save_s, "load s": load_s, "load under 2 s": load_s < 2.0,
+                         "save s": save_s, "save CPU s": save_cpu, "load s": load_s, "load CPU s": load_cpu,
+                         "load under 2 s": load_s < 2.0,
                          "PSNR dB": psnr(image, reference)})
     baseline = rows[0]
     for row in rows:
         row["save / PLY"] = row["save s"] / baseline["save s"]
         row["load / PLY"] = row["load s"] / baseline["load s"]
-    columns = ["format", "suffix", "bytes/G (1M SH3)", "bytes/G (seal)", "save s", "save / PLY", "load s",
-               "load / PLY", "load under 2 s", "PSNR dB"]
+    columns = ["format", "suffix", "bytes/G (1M SH3)", "bytes/G (seal)", "save s", "save CPU s", "save / PLY",
+               "load s", "load CPU s", "load / PLY", "load under 2 s", "PSNR dB"]
     print(common.format_table(rows, columns))
     out.mkdir(parents=True, exist_ok=True)
-    common.write_json(out / f"{NAME}.json", {"gaussians": n, "seal_gaussians": len(seal), "image": IMAGE,
+    load = common.cpu_load()
+    common.write_json(out / f"{NAME}.json", {"gaussians": n, "cpu_load": load, "seal_gaussians": len(seal), "image": IMAGE,
                                              "rows": rows, "machine": common.machine_info(("splatray", "numpy",
                                                                                              "pillow", "zstandard"))})
     (out / f"{NAME}.md").write_text(
         f"# Formats: size, speed and image\n\n`{Path(__file__).name}`: {n:,} synthetic Gaussians of SH degree 3 "
-        f"for sizes and times (median of {REPEATS}), the seal ({len(seal):,} Gaussians) rendered at "
-        f"{IMAGE}x{IMAGE} against its PLY for PSNR. PLY is the baseline of the ratios.\n\n"
+        f"for sizes and times ({REPEATS} run(s) each), the seal ({len(seal):,} Gaussians) rendered at "
+        f"{IMAGE}x{IMAGE} against its PLY for PSNR. PLY is the baseline of the ratios. Load average during the "
+        f"run: {load}.\n\n"
         + common.format_table(rows, columns, markdown=True) + "\n")
     fig = common.new_figure((11, 3.6))
     labels = [r["suffix"] for r in rows]
