@@ -56,7 +56,7 @@ def test_f12_renders_the_demo_scene(addon, demo_blend, tmp_path):
     camera = addon.sync.sync_camera(scene.camera.evaluated_get(depsgraph), scene.render,
                                     addon.sync.frame_window(scene.render))
     options = scene.splatray.engine_settings(film_transparent=False)
-    expected = sr.render(synced.scene, camera, seed=scene.splatray.seed, **options)
+    expected = sr.render(synced.scene, camera, **options)  # the options carry the scene's seed
     assert psnr(combined, expected.rgba) >= 45
     # The pieces are there: sky of the world's colour where nothing is hit, the floor and the seal in front.
     depth = layers["Depth"][..., 0]
