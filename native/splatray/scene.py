@@ -11,6 +11,10 @@ import numpy as np
 from . import _core
 from .cloud import GaussianCloud
 
+# A cloud's colour space (docs/rendering_model.md, Colour): "srgb", display-referred as 3DGS trains on photos (a
+# ray's composite of its Gaussians is sRGB-decoded into the light transport), or "linear", trained on linear data.
+COLOR_SPACES = ("srgb", "linear")
+
 
 def _matrix(matrix, what: str) -> np.ndarray:
     m = np.eye(4, dtype=np.float32) if matrix is None else np.ascontiguousarray(matrix, dtype=np.float32)
@@ -165,13 +169,15 @@ class Scene:
 
     def __init__(self) -> None:
         self._native = _core.Scene()
-        self._cloud_prototypes: dict[int, tuple[GaussianCloud, int]] = {}
+        self._cloud_prototypes: dict[tuple[int, str], tuple[GaussianCloud, int]] = {}
         self._world = World()
         self.names: dict[int, str] = {}  # instance id -> name, for the user's bookkeeping
 
     def add_cloud(self, cloud: GaussianCloud, matrix=None, name: str | None = None, spatial_order: bool = True,
-                  lit: bool = False) -> int:
+                  lit: bool = False, color_space: str = "srgb") -> int:
         """Places `cloud` with the object-to-world `matrix` (4x4); returns the instance id.
+
+        color_space: what the cloud's colours are, one of COLOR_SPACES.
 
         lit: scale each Gaussian's (captured) radiance by the share of the scene's light that reaches its centre
         past the meshes, computed once per frame, so that a mesh placed on a captured floor shadows it.
@@ -180,10 +186,13 @@ class Scene:
         that a ray's reads stay in cache: bench/bench_render_seal.py measures it against the cloud's own order
         (spatial_order=False), which the backward pass of training needs.
         """
-        key = id(cloud)
+        if color_space not in COLOR_SPACES:
+            raise ValueError(f"{name or cloud.source}: color_space '{color_space}' is not one of {COLOR_SPACES}")
+        key = (id(cloud), color_space)
         if key not in self._cloud_prototypes:
             gaussians = _core.GaussianSet(cloud.means, cloud.scales, cloud.rotations, cloud.opacities, cloud.sh,
                                           spatial_order=spatial_order)
+            gaussians.display_referred = color_space == "srgb"
             # Keep the cloud alive so that its id cannot be reused by another object.
             self._cloud_prototypes[key] = (cloud, self._native.add_cloud(gaussians))
         return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or cloud.source, lit=lit)

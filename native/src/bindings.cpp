@@ -134,6 +134,8 @@ NB_MODULE(_core, m) {
              "spatial_order"_a = true)
         .def("__len__", &GaussianSet::size)
         .def_prop_ro("sh_degree", &GaussianSet::sh_degree)
+        .def_prop_rw("display_referred", &GaussianSet::display_referred, &GaussianSet::set_display_referred,
+                     "True: sRGB-encoded colours (decoded per ray segment); False: scene-linear")
         .def_prop_ro("memory_bytes", &GaussianSet::memory_bytes);
 
     nb::class_<Scene>(m, "Scene")

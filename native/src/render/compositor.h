@@ -2,6 +2,7 @@
 #pragma once
 
 #include "math/sh.h"
+#include "render/colour.h"
 #include "render/settings.h"
 #include "scene/scene.h"
 
@@ -9,7 +10,8 @@ namespace splatray {
 
 // What the Gaussians in front of the first surface contribute to a ray.
 struct GaussianSegment {
-    Vec3 radiance;
+    Vec3 radiance;       // the composite of the colours as the clouds store them (what training differentiates)
+    SplitRadiance light;  // the same, split by colour space: light.scene_linear() is what light transport carries
     float transmittance = 1;
     float depth_sum = 0;  // sum of weight * t, weight = T * alpha
     uint32_t composited = 0;
@@ -24,21 +26,26 @@ public:
     GaussianShading(const Scene& scene, const Ray& ray, const RenderSettings& settings)
         : scene_(scene), ray_(ray), settings_(settings) {}
 
-    Vec3 color(uint32_t instance_id, uint32_t index) {
+    GaussianColor shade(uint32_t instance_id, uint32_t index) {
         const Instance& instance = scene_.instance(instance_id);
         const GaussianSet& cloud = scene_.cloud(instance.prototype);
-        const float lighting = instance.light_factors.empty() ? 1.0f : instance.light_factors[index];
-        if (settings_.sh_view == ShView::center)
-            return sh_color(cloud.sh_degree(), cloud.sh(index),
-                            normalize(cloud.particle(index).mean - instance.world_to_object.point(ray_.origin))) *
-                   lighting;
+        GaussianColor c;
+        c.lighting = instance.light_factors.empty() ? 1.0f : instance.light_factors[index];
+        c.display_referred = cloud.display_referred();
+        if (settings_.sh_view == ShView::center) {
+            c.unlit = sh_color(cloud.sh_degree(), cloud.sh(index),
+                               normalize(cloud.particle(index).mean - instance.world_to_object.point(ray_.origin)));
+            return c;
+        }
         // The ray's direction in the instance's object space: its SH basis once per ray and instance.
         if (instance_id != cached_instance_) {
             cached_instance_ = instance_id;
             sh_basis(cloud.sh_degree(), normalize(instance.world_to_object.vector(ray_.direction)), cached_basis_);
         }
-        return sh_color_from_basis(cloud.sh_degree(), cloud.sh(index), cached_basis_) * lighting;
+        c.unlit = sh_color_from_basis(cloud.sh_degree(), cloud.sh(index), cached_basis_);
+        return c;
     }
+    Vec3 color(uint32_t instance_id, uint32_t index) { return shade(instance_id, index).lit(); }
 
 private:
     const Scene& scene_;
@@ -56,7 +63,9 @@ public:
     // Composites one hit (given in order). Returns false once the ray is saturated.
     bool add(const GaussianHit& hit) {
         const float weight = segment.transmittance * hit.alpha;
-        segment.radiance += shading_.color(hit.instance, hit.index) * weight;
+        const GaussianColor color = shading_.shade(hit.instance, hit.index);
+        segment.radiance += color.lit() * weight;
+        segment.light.add(color, weight);
         segment.depth_sum += weight * hit.t;
         segment.transmittance *= 1 - hit.alpha;
         ++segment.composited;

@@ -213,14 +213,17 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
     out.composited = first.composited;
     for (;;) {
         out.traversals += segment.traversals;
-        out.radiance += throughput * segment.radiance;
+        // Every segment, seen by the camera or in a mirror, is decoded the same way: a mirror shows the splats as
+        // the camera does.
+        const Vec3 gaussians = segment.light.scene_linear();
+        out.radiance += throughput * gaussians;
         if (camera) {
             const float covered = (1 - out.alpha) * (1 - segment.transmittance);
             out.alpha += covered;
             out.gaussian_alpha += covered;
             out.depth_sum += segment.depth_sum;
             out.depth_weight += 1 - segment.transmittance;
-            out.albedo += segment.radiance;
+            out.albedo += gaussians;
         }
         // A camera ray that the Gaussians saturate never learns of the surface behind them: ask the meshes alone,
         // for the mesh matte.

@@ -79,7 +79,7 @@ public:
     }
 
     // A gathered Gaussian's colour along the ray (asked once the march enters it).
-    Vec3 color(const FieldGaussian& g) { return shading_.color(g.instance, g.index); }
+    GaussianColor shade(const FieldGaussian& g) { return shading_.shade(g.instance, g.index); }
 
 private:
     const Scene& scene_;
@@ -246,7 +246,10 @@ public:
                 FieldGaussian& g = gathered_[waiting_[next_waiting_++].gathered];
                 if (!(g.exit > t)) continue;
                 g.cdf = g.erf_at(t);
-                if (emission_) g.color = gather_->color(g);
+                if (emission_) {
+                    g.shaded = gather_->shade(g);
+                    g.color = g.shaded.lit();
+                }
                 if (observer_) observer_->entered(g);
                 field_.push_back(g);
             }
@@ -257,7 +260,7 @@ public:
             for (size_t i = 0; i < field_.size(); ++i)
                 cdfs_[i] = field_[i].rate * (field_[i].clamp(t_next) - field_[i].peak);
             erf_each(cdfs_.data(), cdfs_.size());
-            MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3()};
+            MarchStep s{t, t_next, 0, transmittance, 0, Vec3(), Vec3(), {}};
             size_t kept = 0;
             for (size_t i = 0; i < field_.size(); ++i) {
                 FieldGaussian& g = field_[i];
@@ -266,7 +269,10 @@ public:
                 g.depth = g.half_mass * (cdf - g.cdf);
                 g.cdf = cdf;
                 s.optical_depth += g.depth;
-                if (emission_) s.colored += g.color * float(g.depth);
+                if (emission_) {
+                    s.colored += g.color * float(g.depth);
+                    s.split.add(g.shaded, float(g.depth));
+                }
                 if (kept != i) field_[kept] = g;
                 ++kept;
             }
@@ -280,6 +286,7 @@ public:
                 // T (1 - e^-x) / x per unit of optical depth, which tends to T as the step empties.
                 s.radiance_weight = transmittance * (x > 1e-12 ? absorbed / x : 1.0 - 0.5 * x);
                 segment.radiance += s.colored * float(s.radiance_weight);
+                segment.light.add_scaled(s.split, float(s.radiance_weight));
                 segment.depth_sum += float(transmittance * absorbed * mid);
             }
             transmittance *= 1 - absorbed;

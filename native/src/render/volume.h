@@ -22,9 +22,10 @@ struct FieldGaussian {
     double enter, exit;
     double cdf;    // erf(rate (t - peak)) at the march's t, clamped to [enter, exit]
     double depth;  // its optical depth over the last step (0 where the step misses its bound)
-    Vec3 color;
+    Vec3 color;  // lit, as the cloud stores it
     uint32_t instance, index;
-    uint32_t tag;  // the observer's, set when the march first steps through it
+    uint32_t tag;          // the observer's, set when the march first steps through it
+    GaussianColor shaded;  // `color` with its colour space (for the segment's scene-linear radiance)
 
     double clamp(double t) const { return std::min(std::max(t, enter), exit); }
     double erf_at(double t) const { return std::erf(rate * (clamp(t) - peak)); }
@@ -39,6 +40,7 @@ struct MarchStep {
     double radiance_weight;  // T (1 - e^-x) / x: radiance per unit of optical depth
     Vec3 colored;            // sum of depth · colour over the Gaussians
     Vec3 radiance;           // the ray's radiance after it (C up to and including this step)
+    SplitRadiance split;     // `colored` split by colour space
 };
 
 // Watches a march step by step (the backward replay).

@@ -80,6 +80,10 @@ public:
     size_t size() const { return particles_.size(); }
     // Whether storage positions may differ from the caller's indices.
     bool spatially_ordered() const { return spatially_ordered_; }
+    // Whether the colours are display-referred (sRGB-encoded, as 3DGS trains them on photos) or scene-linear:
+    // a ray's composite of display-referred Gaussians is sRGB-decoded into the light transport.
+    bool display_referred() const { return display_referred_; }
+    void set_display_referred(bool display_referred) { display_referred_ = display_referred; }
     int sh_degree() const { return sh_degree_; }
     int sh_count() const { return (sh_degree_ + 1) * (sh_degree_ + 1); }
     const Particle& particle(size_t i) const { return particles_[i]; }
@@ -96,6 +100,7 @@ private:
     std::vector<float> sh_;
     int sh_degree_;
     bool spatially_ordered_;
+    bool display_referred_ = true;
 };
 
 // The stable order (coincident points keep theirs) of n points (n,3) along a 30-bit Morton curve of their bounds.
