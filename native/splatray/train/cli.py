@@ -23,6 +23,7 @@ from tqdm import tqdm
 from ..datasets import TEST_EVERY, load_dataset
 from ..io import save
 from ..io.files import write_atomically
+from ..scene import COLOR_SPACES
 from .differentiable import DIFFERENTIABLE_METHODS
 from .trainer import TrainConfig, Trainer, TrainingDiverged
 
@@ -48,6 +49,9 @@ def add_train_parser(subparsers) -> None:
     p.add_argument("--sh-degree", type=int, default=defaults.sh_degree)
     p.add_argument("--background", type=float, nargs=3, default=defaults.background, metavar=("R", "G", "B"),
                    help="colour the RGBA images are composited over (default white)")
+    p.add_argument("--color-space", choices=COLOR_SPACES, default="srgb",
+                   help="what the images' values are: srgb (photos, the default) or linear; eval.json records it, "
+                        "for the renderer to show the splats as trained")
     p.add_argument("--patch", type=int, default=defaults.patch_size, help="patch size in pixels (0: whole views)")
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--lr-scale", type=float, default=1.0, help="multiplies every learning rate")
@@ -162,10 +166,11 @@ def run_train(args) -> int:
         save(trainer.parameters.to_cloud(source=str(out / PLY)), out / PLY)
         emit("stage", stage="evaluating", views=len(dataset.test))
         scores = trainer.evaluate(dataset.test)
-        scores.update(format=dataset.format, axes=dataset.axes, test_split=dataset.test_split)
+        scores.update(format=dataset.format, axes=dataset.axes, test_split=dataset.test_split,
+                      color_space=args.color_space)
         write_atomically(out / "eval.json",
                          lambda stream: stream.write((json.dumps(scores, indent=2) + "\n").encode()))
-    emit("done", ply=str(out / PLY), axes=dataset.axes, **{k: scores[k] for k in (
+    emit("done", ply=str(out / PLY), axes=dataset.axes, color_space=args.color_space, **{k: scores[k] for k in (
         "psnr", "ssim", "gaussians", "iterations", "train_seconds")})
     print(f"{out}: {scores['gaussians']} Gaussians, held-out PSNR {scores['psnr']:.2f} dB, SSIM {scores['ssim']:.4f}"
           f", {scores['train_seconds']:.0f} s", file=sys.stderr)

@@ -49,8 +49,9 @@ class DifferentiableRender:
             raise ValueError(f"training renders with one of {DIFFERENTIABLE_METHODS}, one ray per pixel centre, "
                              "sh_view 'ray' and a transparent background")
         self.scene = Scene()
-        # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept.
-        self.scene.add_cloud(parameters.to_cloud(), spatial_order=False)
+        # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept. The
+        # loss compares the composite itself with the photos, in their own encoding: no colour conversion.
+        self.scene.add_cloud(parameters.to_cloud(), spatial_order=False, color_space="linear")
         self.scene._native.prepare(self.settings.alpha_min, self.settings.bound_scale)
         self._native_settings = self.settings.native()
 
