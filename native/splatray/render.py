@@ -40,6 +40,12 @@ class RenderSettings:
     transmission_bounces: int = 12
     transparent_bounces: int = 8
     russian_roulette_after: int = 3
+    # Cycles' firefly remedies and defaults (docs/rendering_model.md, Fireflies).
+    sample_clamp_direct: float = 0.0
+    sample_clamp_indirect: float = 10.0
+    blur_glossy: float = 1.0
+    caustics_reflective: bool = True
+    caustics_refractive: bool = True
     transparent_background: bool = True
     adaptive_threshold: float = 0.0
     adaptive_min_samples: int = 16
@@ -73,6 +79,9 @@ class RenderSettings:
                      "transparent_bounces", "russian_roulette_after", "adaptive_min_samples"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"render: {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("sample_clamp_direct", "sample_clamp_indirect", "blur_glossy"):
+            if not 0 <= getattr(self, name) < np.inf:
+                raise ValueError(f"render: {name} must be >= 0 (0: off), got {getattr(self, name)}")
         if not self.adaptive_threshold >= 0:
             raise ValueError(f"render: adaptive_threshold must be >= 0, got {self.adaptive_threshold}")
         if not 0 < self.volume_step_min <= self.volume_step_max < np.inf:

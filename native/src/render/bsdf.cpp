@@ -103,6 +103,11 @@ Bsdf::Bsdf(const Material& material, Vec3 base_color, Vec3 n, bool entering)
     if (weights_[0] > 0) all_delta_ = false;
 }
 
+void Bsdf::blur(float min_alpha) {
+    alpha_ = std::max(alpha_, min_alpha);
+    all_delta_ = all_delta_ && alpha_ < kMinAlpha;
+}
+
 namespace {
 // The IOR whose normal reflectance is f0.
 float ior_from_f0(float f0) {
@@ -136,21 +141,23 @@ Vec3 Bsdf::eval(Vec3 wo_world, Vec3 wi_world, float& pdf) const {
         pdf += p[0] * wi.z / kPi;
     }
     if (all_delta_ || alpha_ < kMinAlpha) return f;
+    // A lobe left out reflects nothing but keeps its share of the sampling density (its samples end the path).
+    const float reflected = reflects_ ? 1.0f : 0.0f, refracted = refracts_ ? 1.0f : 0.0f;
     if (wi.z > 0) {
         const Vec3 m = normalize(wo + wi);
         const float d = ggx_d(m, alpha_), g = ggx_g2(wo, wi, alpha_), cos_om = dot(wo, m);
         const float common = d * g / (4 * wo.z), lobe_pdf = reflection_pdf(wo, m, alpha_);
         if (p[1] > 0) {
-            f += Vec3(1, 1, 1) * (weights_[0] * common * fresnel_dielectric(cos_om, layer_ior));
+            f += Vec3(1, 1, 1) * (reflected * weights_[0] * common * fresnel_dielectric(cos_om, layer_ior));
             pdf += p[1] * lobe_pdf;
         }
         if (p[2] > 0) {
-            f += fresnel_schlick(base_color_, cos_om) * (weights_[1] * common);
+            f += fresnel_schlick(base_color_, cos_om) * (reflected * weights_[1] * common);
             pdf += p[2] * lobe_pdf;
         }
         if (p[3] > 0) {
             const float fr = fresnel_dielectric(cos_om, eta_);
-            f += Vec3(1, 1, 1) * (weights_[2] * common * fr);
+            f += Vec3(1, 1, 1) * (reflected * weights_[2] * common * fr);
             pdf += p[3] * fr * lobe_pdf;
         }
     } else if (p[3] > 0) {
@@ -158,7 +165,7 @@ Vec3 Bsdf::eval(Vec3 wo_world, Vec3 wi_world, float& pdf) const {
         if (!refraction_half_vector(wo, wi, eta_, m)) return f;
         const float fr = fresnel_dielectric(dot(wo, m), eta_);
         const float d = ggx_d(m, alpha_), g = ggx_g2(wo, -wi, alpha_), jac = refraction_jacobian(wo, wi, m, eta_);
-        f += transmission_tint() * (weights_[2] * (1 - fr) * d * g * dot(wo, m) * jac / wo.z);
+        f += transmission_tint() * (refracted * weights_[2] * (1 - fr) * d * g * dot(wo, m) * jac / wo.z);
         pdf += p[3] * (1 - fr) * ggx_g1(wo, alpha_) * dot(wo, m) * d / wo.z * jac;
     }
     return f;
@@ -191,6 +198,7 @@ bool Bsdf::sample(Vec3 wo_world, float u_lobe, float u1, float u2, BsdfSample& o
             fr = fresnel_dielectric(dot(wo, m), eta_);
             transmit = u_choice >= fr && refract(wo, m, eta_, wi);
         }
+        if (transmit ? !refracts_ : !reflects_) return false;  // a lobe left out: the path ends
         if (transmit) {
             out.lobe = Lobe::transmission;
         } else {

@@ -27,6 +27,13 @@ public:
     // f * |cos(wi)| and the pdf of sample() producing wi (the non-delta lobes only).
     Vec3 eval(Vec3 wo, Vec3 wi, float& pdf) const;
     bool sample(Vec3 wo, float u_lobe, float u1, float u2, BsdfSample& out) const;
+    // Filter Glossy: the glossy lobes at least this GGX alpha (roughness^2) rough.
+    void blur(float min_alpha);
+    // Leaves out glossy reflection or refraction (caustics off after a diffuse bounce): they then reflect nothing.
+    void leave_out(bool reflection, bool refraction) {
+        reflects_ = !reflection;
+        refracts_ = !refraction;
+    }
     // Whether light sampling can contribute: some lobe is not a perfect mirror or refraction.
     bool has_non_delta_lobes() const { return !all_delta_; }
     Vec3 albedo() const { return base_color_; }
@@ -48,6 +55,7 @@ private:
     float dielectric_f0_; // normal reflectance of the specular layer over the diffuse base
     float weights_[3];    // base (diffuse + layer), metal, glass
     bool all_delta_;
+    bool reflects_ = true, refracts_ = true;  // the glossy reflections; the refraction
 };
 
 }  // namespace splatray

@@ -183,17 +183,24 @@ Vec3 direct_light(const Scene& scene, const SurfaceInteraction& si, Vec3 wo, con
     return total;
 }
 
-// Area lights crossed by a ray before `tmax`, weighted against light sampling unless that could not have found them.
-Vec3 area_light_emission(const Scene& scene, const Ray& ray, float tmax, bool unweighted, float bsdf_pdf,
-                         const LightPicker& picker) {
+// Lights of some size (areas, spheres, suns' disks) a ray meets before `tmax`, weighted against light sampling
+// unless that could not have found them.
+Vec3 light_emission(const Scene& scene, const Ray& ray, float tmax, bool unweighted, float bsdf_pdf,
+                    const LightPicker& picker) {
     Vec3 total(0, 0, 0);
     for (const Light& light : scene.lights()) {
         Vec3 radiance;
-        float pdf, distance;
-        if (!hit_area_light(light, ray.origin, ray.direction, tmax, radiance, pdf, distance)) continue;
+        float pdf;
+        if (!hit_light(light, ray.origin, ray.direction, tmax, radiance, pdf)) continue;
         total += radiance * (unweighted ? 1.0f : power_heuristic(bsdf_pdf, pdf * picker.probability()));
     }
     return total;
+}
+
+// Cycles' clamp: a sample's light scaled down to a sum of RGB of `limit` (0: no limit).
+Vec3 clamped(Vec3 light, float limit) {
+    const float sum = std::fabs(light.x) + std::fabs(light.y) + std::fabs(light.z);
+    return limit > 0 && sum > limit ? light * (limit / sum) : light;
 }
 
 }  // namespace
@@ -210,13 +217,20 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
     float last_pdf = 0;
     int bounces = 0, diffuse = 0, glossy = 0, transmission = 0, transparent = 0;
     bool emission_only = false;  // the ray past the last bounce: it only gathers the light it meets
+    bool after_diffuse = false;  // a diffuse bounce lies behind: caustics may be left out
+    float min_ray_pdf = kInf;    // the smallest pdf of the non-delta bounces behind (Filter Glossy)
+    // Light found by the current ray counts as direct (sample_clamp_direct) when the ray left the camera or the
+    // first surface, as indirect past that; light sampled at a surface, as direct at the first one.
+    const auto gather = [&](Vec3 light, int bounce) {
+        out.radiance += clamped(light, bounce > 0 ? settings.sample_clamp_indirect : settings.sample_clamp_direct);
+    };
     out.composited = first.composited;
     for (;;) {
         out.traversals += segment.traversals;
         // Every segment, seen by the camera or in a mirror, is decoded the same way: a mirror shows the splats as
         // the camera does.
         const Vec3 gaussians = segment.light.scene_linear();
-        out.radiance += throughput * gaussians;
+        gather(throughput * gaussians, bounces - 1);
         if (camera) {
             const float covered = (1 - out.alpha) * (1 - segment.transmittance);
             out.alpha += covered;
@@ -232,13 +246,13 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             out.surface_coverage = 1;
         throughput *= segment.transmittance;
         const float tmax = segment.surface.valid() ? segment.surface.t : kInf;
-        out.radiance += throughput * area_light_emission(scene, ray, tmax, camera || last_delta, last_pdf, picker);
+        gather(throughput * light_emission(scene, ray, tmax, camera || last_delta, last_pdf, picker), bounces - 1);
 
         if (!segment.surface.valid()) {
             if (!(camera && settings.transparent_background)) {
                 const bool unweighted = camera || last_delta || !picker.world_is_sampled();
                 const float weight = unweighted ? 1.0f : power_heuristic(last_pdf, scene.world().pdf(ray.direction) * picker.probability());
-                out.radiance += throughput * scene.world().radiance(ray.direction) * weight;
+                gather(throughput * scene.world().radiance(ray.direction) * weight, bounces - 1);
                 if (camera) out.alpha = 1;
             }
             break;
@@ -246,7 +260,7 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
         SurfaceInteraction si;
         if (!interact(scene, ray, segment.surface, si)) break;
         if (emission_only) {
-            out.radiance += throughput * si.material->emission;
+            gather(throughput * si.material->emission, bounces - 1);
             break;
         }
         const Material& material = *si.material;
@@ -269,11 +283,18 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             segment = trace_segment(scene, ray, settings);
             continue;
         }
-        out.radiance += throughput * material.emission;
+        gather(throughput * material.emission, bounces - 1);
 
-        const Bsdf bsdf(material, si.base_color, si.ns, si.entering);
+        Bsdf bsdf(material, si.base_color, si.ns, si.entering);
+        // Filter Glossy (as Cycles): past blurry bounces, sharp glossy lobes are roughened, so that light sampling
+        // finds the lights they would only meet by chance.
+        if (settings.blur_glossy > 0) {
+            const float blur_pdf = min_ray_pdf / settings.blur_glossy;
+            if (blur_pdf < 1) bsdf.blur(0.5f * std::sqrt(1 - blur_pdf));
+        }
+        if (after_diffuse) bsdf.leave_out(!settings.caustics_reflective, !settings.caustics_refractive);
         const Vec3 wo = -ray.direction;
-        out.radiance += throughput * direct_light(scene, si, wo, bsdf, picker, settings, sampler);
+        gather(throughput * direct_light(scene, si, wo, bsdf, picker, settings, sampler), bounces);
 
         BsdfSample bs;
         const float u0 = sampler.next(), u1 = sampler.next(), u2 = sampler.next();
@@ -297,6 +318,8 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
         camera = false;
         last_delta = bs.delta;
         last_pdf = bs.pdf;
+        if (!bs.delta) min_ray_pdf = std::min(min_ray_pdf, bs.pdf);
+        after_diffuse = after_diffuse || bs.lobe == Lobe::diffuse;
         ray = Ray{offset_origin(si.p, si.ng, bs.wi), bs.wi, 0, kInf, uint32_t(sampler.next() * 4294967040.0f)};
         segment = trace_segment(scene, ray, settings);
     }

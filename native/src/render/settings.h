@@ -25,6 +25,15 @@ struct RenderSettings {
     int transmission_bounces = 12;
     int transparent_bounces = 8;
     int russian_roulette_after = 3;
+    // Cycles' remedies for fireflies, with its defaults: a sample's light gathered after a bounce (indirect) or at
+    // the first surface (direct) is scaled down to this sum of RGB (0: off); glossy lobes met after a blurry bounce
+    // are roughened by blur_glossy (Filter Glossy); after a diffuse bounce, glossy reflection and refraction may
+    // be left out (caustics_reflective, caustics_refractive).
+    float sample_clamp_direct = 0;
+    float sample_clamp_indirect = 10;
+    float blur_glossy = 1;
+    bool caustics_reflective = true;
+    bool caustics_refractive = true;
     bool transparent_background = true;  // Blender's film transparent: the world lights the scene, alpha stays 0
     float adaptive_threshold = 0;        // > 0: stop a pixel once its noise (relative standard error) is under it
     int adaptive_min_samples = 16;

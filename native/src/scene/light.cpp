@@ -67,6 +67,7 @@ LightSample sample_light(const Light& light, Vec3 p, float u1, float u2) {
                 s.pdf = 1 / (2 * kPi * (1 - cos_max));
                 s.distance = d - light.radius;
                 s.radiance = intensity * (1 / (kPi * light.radius * light.radius)) * (1 / s.pdf);
+                s.delta = false;
                 return s;
             }
             s.direction = axis;
@@ -85,6 +86,7 @@ LightSample sample_light(const Light& light, Vec3 p, float u1, float u2) {
                 s.direction = sample_cone(towards, cos_max, u1, u2);
                 s.pdf = 1 / (2 * kPi * (1 - cos_max));
                 s.radiance = irradiance * (2 / (1 + cos_max));
+                s.delta = false;
             } else {
                 s.direction = towards;
             }
@@ -115,21 +117,47 @@ LightSample sample_light(const Light& light, Vec3 p, float u1, float u2) {
     return s;
 }
 
-bool hit_area_light(const Light& light, Vec3 origin, Vec3 direction, float tmax, Vec3& radiance, float& pdf,
-                    float& distance) {
-    if (light.kind != LightKind::area) return false;
-    const float cos_light = -dot(direction, light.direction);
-    if (cos_light <= 0) return false;
-    const float t = dot(light.position - origin, light.direction) / dot(direction, light.direction);
-    if (!(t > 0 && t < tmax)) return false;
-    const Vec3 local = origin + direction * t - light.position;
-    const float a = 2 * dot(local, light.axis_u) / light.size_u, b = 2 * dot(local, light.axis_v) / light.size_v;
-    const bool round = light.shape == AreaShape::disk || light.shape == AreaShape::ellipse;
-    if (round ? a * a + b * b > 1 : (std::fabs(a) > 1 || std::fabs(b) > 1)) return false;
-    radiance = area_radiance(light);
-    pdf = t * t / (area_of(light) * cos_light);
-    distance = t;
-    return true;
+bool hit_light(const Light& light, Vec3 origin, Vec3 direction, float tmax, Vec3& radiance, float& pdf) {
+    switch (light.kind) {
+        case LightKind::point:
+        case LightKind::spot: {
+            if (!(light.radius > 0)) return false;
+            // The sphere, nearest crossing in front of the origin (an origin inside it sees no sphere: as sampling).
+            const Vec3 to_centre = light.position - origin;
+            const float d2 = dot(to_centre, to_centre), r2 = light.radius * light.radius;
+            if (!(d2 > r2)) return false;
+            const float along = dot(to_centre, direction), off2 = d2 - along * along;
+            if (along <= 0 || off2 > r2) return false;
+            if (!(along - std::sqrt(r2 - off2) < tmax)) return false;
+            const float cos_max = std::sqrt(std::max(0.0f, 1 - r2 / d2));
+            const float mask = light.kind == LightKind::spot ? spot_mask(light, -normalize(to_centre)) : 1.0f;
+            radiance = light.color * (light.power / (4 * kPi) * mask / (kPi * r2));
+            pdf = 1 / (2 * kPi * (1 - cos_max));
+            return true;
+        }
+        case LightKind::sun: {
+            if (!(light.angle > 0) || std::isfinite(tmax)) return false;
+            const float cos_max = std::cos(light.angle / 2);
+            if (dot(direction, -light.direction) < cos_max) return false;
+            radiance = light.color * (light.power / (kPi * (1 - cos_max * cos_max)));  // S / (pi sin^2 h)
+            pdf = 1 / (2 * kPi * (1 - cos_max));
+            return true;
+        }
+        case LightKind::area: {
+            const float cos_light = -dot(direction, light.direction);
+            if (cos_light <= 0) return false;
+            const float t = dot(light.position - origin, light.direction) / dot(direction, light.direction);
+            if (!(t > 0 && t < tmax)) return false;
+            const Vec3 local = origin + direction * t - light.position;
+            const float a = 2 * dot(local, light.axis_u) / light.size_u, b = 2 * dot(local, light.axis_v) / light.size_v;
+            const bool round = light.shape == AreaShape::disk || light.shape == AreaShape::ellipse;
+            if (round ? a * a + b * b > 1 : (std::fabs(a) > 1 || std::fabs(b) > 1)) return false;
+            radiance = area_radiance(light);
+            pdf = t * t / (area_of(light) * cos_light);
+            return true;
+        }
+    }
+    return false;
 }
 
 namespace {

@@ -32,7 +32,7 @@ struct LightSample {
     float distance;     // to the sampled point (inf for the sun and the world)
     Vec3 radiance;      // arriving radiance divided by the pdf (solid angle), i.e. the estimator's weight
     float pdf;          // solid-angle pdf of the sample, 0 for delta lights
-    bool delta;         // BSDF sampling can never hit it (points, suns, and spheres, which rays do not meet)
+    bool delta;         // BSDF sampling can never hit it (points and suns of no size)
 };
 
 class World {
@@ -58,9 +58,9 @@ private:
 
 // Samples light `light` as seen from point `p`.
 LightSample sample_light(const Light& light, Vec3 p, float u1, float u2);
-// Radiance a ray leaving `origin` along `direction` receives from an area light it hits, with its pdf as
+// Radiance a ray leaving `origin` along `direction` receives from a light of some size it meets before `tmax`
+// (an area, a sphere, a sun's disk: the sun only on a ray that meets nothing, tmax infinite), with its pdf as
 // sample_light would have produced it (for multiple importance sampling); false when it misses.
-bool hit_area_light(const Light& light, Vec3 origin, Vec3 direction, float tmax, Vec3& radiance, float& pdf,
-                    float& distance);
+bool hit_light(const Light& light, Vec3 origin, Vec3 direction, float tmax, Vec3& radiance, float& pdf);
 
 }  // namespace splatray
