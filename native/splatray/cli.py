@@ -3,21 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from tqdm import tqdm
 
 from .camera import Camera
+from .denoise import INPUT_PASSES, PREFILTERS, QUALITIES, DenoiseSettings, denoise
 from .imageio import write_image
 from .io import load
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
+from .scene import COLOR_SPACES, Scene
 from .train.cli import add_train_parser
 
 
 def _add_render_parser(subparsers) -> None:
     p = subparsers.add_parser("render", help="render a splat file to an image",
                               description="Render a Gaussian scene file (PLY, compressed PLY, .splat, SPZ) to an "
-                                          "EXR (linear RGBA + Z) or PNG/JPEG/TIFF (sRGB) image.")
+                                          "EXR (linear RGBA + Z) or PNG/JPEG/TIFF (sRGB) image. A PNG shows the "
+                                          "composite the splats were trained to show.")
     p.add_argument("scene", help="splat file")
     p.add_argument("--out", required=True, help="output image (.exr, .png, .jpg, .tif)")
     p.add_argument("--width", type=int, default=512)
@@ -38,6 +43,16 @@ def _add_render_parser(subparsers) -> None:
     p.add_argument("--alpha-min", type=float, default=defaults.alpha_min)
     p.add_argument("--transmittance-min", type=float, default=defaults.transmittance_min)
     p.add_argument("--sh-view", choices=SH_VIEWS, default=defaults.sh_view)
+    p.add_argument("--color-space", choices=COLOR_SPACES,
+                   help="what the splats' colours are: srgb (trained on photos) or linear (default: what the "
+                        "trainer's eval.json beside the file records, else srgb)")
+    denoising = DenoiseSettings()
+    p.add_argument("--no-denoising", dest="use_denoising", action="store_false",
+                   help="keep the noise (the denoiser only touches pixels that are noisy: none in a splat-only "
+                        "view, unless --method stochastic)")
+    p.add_argument("--denoising-input-passes", choices=INPUT_PASSES, default=denoising.input_passes)
+    p.add_argument("--denoising-prefilter", choices=PREFILTERS, default=denoising.prefilter)
+    p.add_argument("--denoising-quality", choices=QUALITIES, default=denoising.quality)
     p.add_argument("--threads", type=int, default=0, help="0: all cores")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_render)
@@ -55,6 +70,18 @@ def _camera(args, cloud) -> Camera:
     return Camera.look_at(args.eye, target, args.up, args.fov, args.width, args.height, **options)
 
 
+def trained_color_space(scene_file) -> str:
+    """The colour space `python -m splatray train` recorded in the eval.json beside its output, else sRGB."""
+    record = Path(scene_file).with_name("eval.json")
+    try:
+        color_space = json.loads(record.read_text()).get("color_space", "srgb")
+    except (OSError, ValueError, AttributeError):
+        return "srgb"
+    if color_space not in COLOR_SPACES:
+        raise ValueError(f"{record}: color_space '{color_space}' is not one of {COLOR_SPACES}")
+    return color_space
+
+
 def _run_render(args) -> int:
     cloud = load(args.scene)
     camera = _camera(args, cloud)
@@ -65,8 +92,14 @@ def _run_render(args) -> int:
         def progress(fraction: float) -> bool:
             bar.update(100 * fraction - bar.n)
             return True
-        image = render(cloud, camera, method=args.method, progress=progress, **settings)
-    write_image(args.out, image.rgba, image.depth)
+        scene = Scene()
+        scene.add_cloud(cloud, color_space=args.color_space or trained_color_space(args.scene))
+        image = render(scene, camera, method=args.method, progress=progress, **settings)
+    rgba = image.rgba
+    if args.use_denoising:
+        rgba = denoise(image, DenoiseSettings(args.denoising_input_passes, args.denoising_prefilter,
+                                              args.denoising_quality))
+    write_image(args.out, rgba, image.depth)
     s = image.stats
     print(f"{args.out}: {len(cloud)} Gaussians, {s['rays'] / s['seconds'] / 1e6:.2f} M rays/s, "
           f"{s['seconds']:.2f} s", file=sys.stderr)
