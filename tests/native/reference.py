@@ -86,10 +86,25 @@ def clipped_pixel_rays(camera):
     return shape, origins, dirs, camera.clip_start / axial, camera.clip_end / axial
 
 
+def scene_linear(rgba: np.ndarray, color_space: str) -> np.ndarray:
+    """A camera ray's composite (premultiplied RGBA) as light: an sRGB cloud's composite, unpremultiplied,
+    sRGB-decoded (IEC 61966-2-1) and premultiplied again; a linear cloud's as it is."""
+    if color_space == "linear":
+        return rgba
+    if color_space != "srgb":
+        raise ValueError(f"color_space '{color_space}'")
+    alpha = rgba[..., 3:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        display = np.clip(np.where(alpha > 0, rgba[..., :3] / alpha, 0.0), 0, 1)
+    decoded = np.where(display <= 0.04045, display / 12.92, ((display + 0.055) / 1.055) ** 2.4)
+    return np.concatenate([decoded * alpha, alpha], axis=-1)
+
+
 def render_reference(cloud, camera, *, alpha_min: float = 1 / 255, alpha_max: float = 0.99,
                      transmittance_min: float = 1e-4, sh_view: str = "ray", pairs_per_chunk: int = PAIRS_PER_CHUNK,
-                     order: str = "sorted", max_hits: int | None = None) -> ReferenceImage:
-    """Render `cloud` (a GaussianCloud) seen by `camera` (a Camera) exactly as the rendering model defines."""
+                     order: str = "sorted", max_hits: int | None = None, color_space: str = "srgb") -> ReferenceImage:
+    """Render `cloud` (a GaussianCloud) seen by `camera` (a Camera) exactly as the rendering model defines, its
+    colours in `color_space` (color_space="linear" gives the composite itself)."""
     if sh_view not in ("ray", "center"):
         raise ValueError(f"sh_view '{sh_view}' is not 'ray' or 'center'")
     if order not in ("sorted", "index", "reversed"):
@@ -101,7 +116,7 @@ def render_reference(cloud, camera, *, alpha_min: float = 1 / 255, alpha_max: fl
     depth = np.full(len(origins), np.inf)
     hits = np.zeros(len(origins), np.int64)
     if n == 0:
-        return ReferenceImage(rgba.reshape(h, w, 4), depth.reshape(h, w), hits.reshape(h, w))
+        return ReferenceImage(scene_linear(rgba.reshape(h, w, 4), color_space), depth.reshape(h, w), hits.reshape(h, w))
 
     means = np.asarray(cloud.means, np.float64)
     scales = np.asarray(cloud.scales, np.float64)
@@ -163,4 +178,4 @@ def render_reference(cloud, camera, *, alpha_min: float = 1 / 255, alpha_max: fl
         with np.errstate(invalid="ignore", divide="ignore"):
             depth[sl] = np.where(hits[sl] > 0, np.bincount(rows, weight * t_hit, minlength=len(o)) / wsum, np.inf)
 
-    return ReferenceImage(rgba.reshape(h, w, 4), depth.reshape(h, w), hits.reshape(h, w))
+    return ReferenceImage(scene_linear(rgba.reshape(h, w, 4), color_space), depth.reshape(h, w), hits.reshape(h, w))

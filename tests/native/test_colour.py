@@ -44,11 +44,12 @@ def read_straight(path) -> np.ndarray:
 
 @functools.lru_cache(maxsize=None)
 def window(data_dir, name):
-    """The cloud, a camera framing it, the exact composite it sees (over transparent black)."""
+    """The cloud, a camera framing it, the exact composite it sees (over transparent black): the reference's
+    composite itself (its colour space "linear"), decoded here where the test needs it."""
     cloud = sr.load(data_dir / "splats" / name)
     direction, width, height = SCENES[name]
     cam = framing_camera(cloud, direction, width // DOWNSCALE, height // DOWNSCALE)
-    return cloud, cam, render_reference(cloud, cam).rgba
+    return cloud, cam, render_reference(cloud, cam, color_space="linear").rgba
 
 
 def cli_render(tmp_path, data_dir, name, cam, out: str, *extra) -> np.ndarray:

@@ -51,10 +51,10 @@ def bounds(cloud: sr.GaussianCloud, matrix) -> tuple[np.ndarray, np.ndarray]:
     return (centers - radius[:, None]).min(0), (centers + radius[:, None]).max(0)
 
 
-def cloud_scene(cloud, matrix=RDF_TO_BLENDER) -> sr.Scene:
+def cloud_scene(cloud, matrix=RDF_TO_BLENDER, color_space: str = "srgb") -> sr.Scene:
     scene = sr.Scene()
     scene.add_material(sr.Material())
-    scene.add_cloud(cloud, matrix=matrix)
+    scene.add_cloud(cloud, matrix=matrix, color_space=color_space)
     return scene
 
 
@@ -379,9 +379,11 @@ def test_instance_matrix_is_exact_under_non_uniform_scale(seal):
 
 @pytest.mark.skipif("stochastic" not in sr.METHODS, reason="method 'stochastic' is not in this build")
 def test_stochastic_converges_to_kbuffer(seal):
-    """`stochastic` (each Gaussian accepted with probability alpha) averages to `kbuffer` at high spp."""
+    """`stochastic` (each Gaussian accepted with probability alpha) averages to `kbuffer` at high spp: the
+    composite itself (a linear cloud; for a display-referred one each sample decodes one splat, which converges to
+    the splats decoded one by one, docs/rendering_model.md)."""
     cam = camera_facing_seal(48, 36)
-    scene = cloud_scene(seal)
+    scene = cloud_scene(seal, color_space="linear")
     # The same spp for the reference: both then integrate the pixel over the same sub-pixel positions.
     low = psnr(sr.render(scene, cam, method="stochastic", spp=8).rgba, sr.render(scene, cam, spp=8).rgba)
     high = psnr(sr.render(scene, cam, method="stochastic", spp=128).rgba, sr.render(scene, cam, spp=128).rgba)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reference import ReferenceImage, clipped_pixel_rays, quaternion_to_matrix, sh_color
+from reference import ReferenceImage, clipped_pixel_rays, quaternion_to_matrix, scene_linear, sh_color
 
 DENSITY_OPACITY_MAX = 0.9999
 
@@ -100,9 +100,10 @@ def _profiles(field, origins, dirs):
 
 def render_volume_reference(cloud, camera, *, alpha_min: float = 1 / 255, bound_scale: float = 1.0,
                             density_scale: float = 1.0, step_fraction: float = 1 / 8,
-                            step: float | None = None) -> ReferenceImage:
+                            step: float | None = None, color_space: str = "srgb") -> ReferenceImage:
     """Render `cloud` through `camera` as the volume model defines. `step` (in t) overrides `step_fraction`
-    (a fraction of the narrowest standard deviation along each ray). hits is 0 (the model has no hit count)."""
+    (a fraction of the narrowest standard deviation along each ray). hits is 0 (the model has no hit count).
+    color_space as render_reference's."""
     (h, w), origins, dirs, t_near, t_far = clipped_pixel_rays(camera)
     field = _field(cloud, alpha_min, bound_scale, density_scale)
     rgba = np.zeros((len(origins), 4))
@@ -113,12 +114,13 @@ def render_volume_reference(cloud, camera, *, alpha_min: float = 1 / 255, bound_
         rgba[r, :3], rgba[r, 3] = radiance, 1 - transmittance
         if weight > 0:
             depth[r] = depth_sum / weight
-    return ReferenceImage(rgba.reshape(h, w, 4), depth.reshape(h, w), np.zeros((h, w), np.int64))
+    return ReferenceImage(scene_linear(rgba.reshape(h, w, 4), color_space), depth.reshape(h, w),
+                          np.zeros((h, w), np.int64))
 
 
 def render_volume_on_grid(cloud, camera, grid: tuple[float, float], step: float, *, alpha_min: float = 1 / 255,
-                          bound_scale: float = 1.0, density_scale: float = 1.0) -> np.ndarray:
-    """The premultiplied RGBA (H, W, 4) of the volume model, integrated on cells of length at most `step` that tile
+                          bound_scale: float = 1.0, density_scale: float = 1.0, color_space: str = "srgb") -> np.ndarray:
+    """The premultiplied RGBA (H, W, 4) of the volume model (its colours in `color_space`), integrated on cells of length at most `step` that tile
     [grid[0], grid[1]] on every ray, which must lie inside every ray's clip range and hold the Gaussians' bounds."""
     (h, w), origins, dirs, t_near, t_far = clipped_pixel_rays(camera)
     if not (t_near <= grid[0]).all() or not (grid[1] <= t_far).all():
@@ -132,4 +134,4 @@ def render_volume_on_grid(cloud, camera, grid: tuple[float, float], step: float,
     inside = dd[:, None] * offset ** 2 <= (radius2 - d2)[:, None]
     g = np.where(inside, sigma[:, None] * np.exp(-0.5 * (d2[:, None] + dd[:, None] * offset ** 2)), 0.0)
     radiance, transmittance, _, _ = _composite(g, colour, np.full(cells, dt), mid)
-    return np.concatenate([radiance, 1 - transmittance[:, None]], axis=1).reshape(h, w, 4)
+    return scene_linear(np.concatenate([radiance, 1 - transmittance[:, None]], axis=1).reshape(h, w, 4), color_space)
