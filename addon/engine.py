@@ -113,8 +113,9 @@ class Cancelled(Exception):
 
 
 def render_frame(engine, depsgraph) -> None:
-    """One frame of a final render into engine's result."""
+    """One frame of a final render into engine's result (denoised unless Denoise is off)."""
     import splatray as sr
+    from splatray.denoise import denoise
 
     scene = depsgraph.scene
     settings = scene.splatray
@@ -148,6 +149,10 @@ def render_frame(engine, depsgraph) -> None:
         image = sr.render(synced.scene, camera, progress=progress, **options)
     except sr.RenderCancelled:
         raise Cancelled() from None
+    denoising = settings.denoise_settings()
+    if denoising is not None:
+        engine.update_stats("", f"{label} | Denoising")
+        image.rgba = denoise(image, denoising)
     write_result(engine, camera, image, depsgraph.view_layer, film_transparent=scene.render.film_transparent)
     engine.update_stats("", f"{label} | {image.stats['seconds']:.2f} s")
 

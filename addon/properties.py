@@ -16,6 +16,22 @@ METHOD_ITEMS = (
     ("volume", "Volume", "The Gaussians as a density field, ray-marched with empty-space skipping and an adaptive "
      "step (RayGaussX-style)"),
 )
+COLOR_SPACE_ITEMS = (
+    ("srgb", "sRGB", "Display-referred colours, as 3DGS trains on photos: the render shows the trained picture"),
+    ("linear", "Linear", "Scene-linear colours, for captures trained on linear images"),
+)
+INPUT_PASSES_ITEMS = (
+    ("RGB", "None", "Denoise from the colour alone"),
+    ("RGB_ALBEDO", "Albedo", "Use the albedo pass as a guide"),
+    ("RGB_ALBEDO_NORMAL", "Albedo and Normal", "Use the albedo and normal passes as guides"),
+)
+PREFILTER_ITEMS = (
+    ("NONE", "None", "The guides are taken as clean (no noise)"),
+    ("FAST", "Fast", "The denoiser allows for noise in the guides"),
+    ("ACCURATE", "Accurate", "The guides are denoised first"),
+)
+QUALITY_ITEMS = (("HIGH", "High", ""), ("BALANCED", "Balanced", ""), ("FAST", "Fast", ""))
+DENOISER_ITEMS = (("OPENIMAGEDENOISE", "OpenImageDenoise", "Intel's denoiser, on the CPU"),)
 SH_VIEW_ITEMS = (
     ("ray", "Ray", "View-dependent colour evaluated along each ray"),
     ("center", "Centre", "Along the direction from the eye to the Gaussian's centre (the 3DGS rasterizer's "
@@ -66,6 +82,32 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
     russian_roulette_after: IntProperty(name="Russian Roulette After", default=3, min=0, max=1024,
                                         description="Bounces after which a path may end at random, weighted by "
                                                     "its throughput")
+    # Cycles' firefly remedies (names and defaults).
+    sample_clamp_direct: FloatProperty(name="Clamp Direct", default=0.0, min=0.0, soft_max=100.0,
+                                       description="If non-zero, the most a sample's direct light may add (sum of "
+                                                   "RGB); brighter samples are scaled down")
+    sample_clamp_indirect: FloatProperty(name="Clamp Indirect", default=10.0, min=0.0, soft_max=100.0,
+                                         description="If non-zero, the most a sample's indirect light may add (sum "
+                                                     "of RGB); brighter samples are scaled down")
+    blur_glossy: FloatProperty(name="Filter Glossy", default=1.0, min=0.0, max=10.0, soft_max=5.0,
+                               description="Blur glossy surfaces met after blurry bounces, to reduce noise at the "
+                                           "cost of accuracy")
+    caustics_reflective: BoolProperty(name="Reflective Caustics", default=True,
+                                      description="Glossy reflection after a diffuse bounce")
+    caustics_refractive: BoolProperty(name="Refractive Caustics", default=True,
+                                      description="Refraction after a diffuse bounce")
+    # Denoising (Cycles' names and defaults): final renders, and the viewport.
+    use_denoising: BoolProperty(name="Denoise", default=True, description="Denoise the rendered image")
+    denoiser: EnumProperty(name="Denoiser", items=DENOISER_ITEMS, default="OPENIMAGEDENOISE")
+    denoising_input_passes: EnumProperty(name="Passes", items=INPUT_PASSES_ITEMS, default="RGB_ALBEDO_NORMAL")
+    denoising_prefilter: EnumProperty(name="Prefilter", items=PREFILTER_ITEMS, default="ACCURATE")
+    denoising_quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="HIGH")
+    use_preview_denoising: BoolProperty(name="Viewport Denoise", default=False,
+                                        description="Denoise the image in the 3D viewport")
+    preview_denoiser: EnumProperty(name="Viewport Denoiser", items=DENOISER_ITEMS, default="OPENIMAGEDENOISE")
+    preview_denoising_input_passes: EnumProperty(name="Passes", items=INPUT_PASSES_ITEMS, default="RGB_ALBEDO")
+    preview_denoising_prefilter: EnumProperty(name="Prefilter", items=PREFILTER_ITEMS, default="FAST")
+    preview_denoising_quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="BALANCED")
 
     # The volume method (docs/rendering_model.md): density scale and the adaptive step, in metres.
     density_scale: FloatProperty(name="Density Scale", description="Scales every Gaussian's density",
@@ -85,6 +127,8 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
 
     BOUNCES = ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces", "transparent_bounces",
                "russian_roulette_after")
+    FIREFLIES = ("sample_clamp_direct", "sample_clamp_indirect", "blur_glossy", "caustics_reflective",
+                 "caustics_refractive")
     VOLUME = ("density_scale", "volume_step_min", "volume_step_max", "volume_beta", "volume_slab_steps",
               "volume_adaptive_step", "volume_skip_empty")
 
@@ -98,8 +142,17 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
                        adaptive_threshold=self.adaptive_threshold if self.use_adaptive_sampling else 0.0,
                        adaptive_min_samples=self.adaptive_min_samples,
                        transparent_background=bool(film_transparent))
-        options.update({name: getattr(self, name) for name in self.BOUNCES + self.VOLUME})
+        options.update({name: getattr(self, name) for name in self.BOUNCES + self.FIREFLIES + self.VOLUME})
         return options
+
+    def denoise_settings(self, preview: bool = False):
+        """splatray.denoise.DenoiseSettings of the final render (or the viewport), None when denoising is off."""
+        from splatray.denoise import DenoiseSettings
+        prefix = "preview_" if preview else ""
+        if not (self.use_preview_denoising if preview else self.use_denoising):
+            return None
+        return DenoiseSettings(*(getattr(self, f"{prefix}denoising_{name}")
+                                 for name in ("input_passes", "prefilter", "quality")))
 
 
 class SplatrayViewLayerSettings(bpy.types.PropertyGroup):
@@ -119,6 +172,8 @@ class SplatrayMeshSettings(bpy.types.PropertyGroup):
     file_axes: EnumProperty(name="File Axes", items=AXES_ITEMS, default="RDF",
                             description="The axis convention of the file the cloud came from (export writes it)")
     source: StringProperty(name="Source", description="The file the cloud was imported from", subtype="FILE_PATH")
+    color_space: EnumProperty(name="Colour Space", items=COLOR_SPACE_ITEMS, default="srgb",
+                              description="What the Gaussians' colours are (the trainer records it)")
 
 
 class SplatrayOptimizeSettings(bpy.types.PropertyGroup):

@@ -333,6 +333,7 @@ class SceneSync:
             self.warn_once(f"{original.name}: {message}")
         if entry.gaussians is None:
             return 0
+        entry.gaussians.display_referred = original.data.splatray.color_space == "srgb"
         prototype = self._cloud_prototypes.get(id(entry.gaussians))
         if prototype is None:
             # The cached engine set is added as it is (splatray.Scene.add_cloud would rebuild it from arrays).

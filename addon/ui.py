@@ -6,7 +6,7 @@ from __future__ import annotations
 import bpy
 
 from . import gaussian_object as go
-from .operators import edit, io_splats, optimize
+from .operators import colour, edit, io_splats, optimize
 
 
 def split_layout(layout):
@@ -33,6 +33,7 @@ class SPLATRAY_PT_render(_SplatrayPanel, bpy.types.Panel):
     def draw(self, context):
         layout = split_layout(self.layout)
         settings = context.scene.splatray
+        colour.draw_view_transform_warning(layout, context.scene)
         layout.prop(settings, "method")
         column = layout.column(align=True)
         column.prop(settings, "samples", text="Render Samples")
@@ -69,6 +70,32 @@ class SPLATRAY_PT_light_paths(_SplatrayPanel, bpy.types.Panel):
         column.prop(settings, "transmission_bounces")
         column.prop(settings, "transparent_bounces")
         layout.prop(settings, "russian_roulette_after")
+        column = layout.column(align=True)
+        column.prop(settings, "sample_clamp_direct")
+        column.prop(settings, "sample_clamp_indirect")
+        layout.prop(settings, "blur_glossy")
+        column = layout.column(heading="Caustics", align=True)
+        column.prop(settings, "caustics_reflective", text="Reflective")
+        column.prop(settings, "caustics_refractive", text="Refractive")
+
+
+class SPLATRAY_PT_denoising(_SplatrayPanel, bpy.types.Panel):
+    bl_label = "Denoising"
+    bl_context = "render"
+    bl_parent_id = "SPLATRAY_PT_render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = split_layout(self.layout)
+        settings = context.scene.splatray
+        for heading, prefix, use in (("Render", "", "use_denoising"), ("Viewport", "preview_", "use_preview_denoising")):
+            column = layout.column(heading=heading)
+            column.prop(settings, use, text="Denoise")
+            sub = column.column()
+            sub.active = getattr(settings, use)
+            sub.prop(settings, f"{prefix}denoiser", text="Denoiser")
+            for name in ("input_passes", "prefilter", "quality"):
+                sub.prop(settings, f"{prefix}denoising_{name}")
 
 
 class SPLATRAY_PT_render_advanced(_SplatrayPanel, bpy.types.Panel):
@@ -132,6 +159,7 @@ class SPLATRAY_PT_gaussians(bpy.types.Panel):
         column = layout.column()
         column.label(text=f"{len(mesh.vertices):,} Gaussians, SH degree {go.sh_coefficient_count(mesh) ** 0.5 - 1:.0f}")
         column.prop(mesh.splatray, "file_axes")
+        column.prop(mesh.splatray, "color_space")
         column.prop(mesh.splatray, "source")
         modifier = context.object.modifiers.get(go.DISPLAY_MODIFIER)
         if modifier is not None and modifier.node_group is not None:
@@ -174,7 +202,8 @@ class SPLATRAY_PT_optimize(bpy.types.Panel):
             layout.label(text=job.status_text(), icon="ERROR" if job.state == "FAILED" else "INFO")
 
 
-CLASSES = (SPLATRAY_PT_render, SPLATRAY_PT_light_paths, SPLATRAY_PT_render_advanced, SPLATRAY_PT_passes,
+CLASSES = (SPLATRAY_PT_render, SPLATRAY_PT_light_paths, SPLATRAY_PT_denoising, SPLATRAY_PT_render_advanced,
+           SPLATRAY_PT_passes,
            SPLATRAY_PT_gaussians, SPLATRAY_PT_optimize)
 
 

@@ -45,8 +45,9 @@ def view_camera(region_data, width: int, height: int, clip_start: float, clip_en
 class ProgressiveRender:
     """Renders levels of one (scene, camera) in a thread; `latest` is the best finished image (rgba, level)."""
 
-    def __init__(self, scene, camera, settings: dict) -> None:
-        self.scene, self.camera, self.settings = scene, camera, settings
+    def __init__(self, scene, camera, settings: dict, denoising=None) -> None:
+        """denoising: splatray.denoise.DenoiseSettings for each level's image, None for none."""
+        self.scene, self.camera, self.settings, self.denoising = scene, camera, settings, denoising
         self.latest: tuple[np.ndarray, int] | None = None
         self.error: str | None = None
         self._stop = threading.Event()
@@ -64,12 +65,14 @@ class ProgressiveRender:
 
     def _run(self) -> None:
         import splatray as sr
+        from splatray.denoise import denoise
         try:
             for level in LEVELS:
                 camera = self.camera.with_resolution(max(1, self.camera.width // level),
                                                      max(1, self.camera.height // level))
                 image = sr.render(self.scene, camera, progress=lambda _f: not self._stop.is_set(), **self.settings)
-                self.latest = (np.ascontiguousarray(image.rgba[::-1]), level)
+                rgba = image.rgba if self.denoising is None else denoise(image, self.denoising)
+                self.latest = (np.ascontiguousarray(rgba[::-1]), level)
         except sr.RenderCancelled:
             pass
         except Exception as error:  # noqa: BLE001 - shown in the viewport header instead of crashing the UI
@@ -117,7 +120,8 @@ class ViewportRender:
             self._key = key
             camera = view_camera(context.region_data, region.width, region.height, space.clip_start, space.clip_end)
             settings = scene.splatray.engine_settings(preview=True, film_transparent=scene.render.film_transparent)
-            self.job = ProgressiveRender(self.synced.scene, camera, settings)
+            self.job = ProgressiveRender(self.synced.scene, camera, settings,
+                                         scene.splatray.denoise_settings(preview=True))
         job = self.job
         if job.error:
             self.engine.update_stats("", f"Splatray: {job.error}")

@@ -1,9 +1,9 @@
 """Operators: import and export splat files (io_splats), edit Gaussian clouds (edit), optimize (train) a scene
-from a dataset in the background (optimize)."""
+from a dataset in the background (optimize), colour management for splats (colour)."""
 
-from . import edit, io_splats, optimize
+from . import colour, edit, io_splats, optimize
 
-MODULES = (io_splats, edit, optimize)
+MODULES = (io_splats, edit, optimize, colour)
 
 
 def register() -> None:

@@ -10,6 +10,7 @@ from bpy.props import CollectionProperty, EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from .. import gaussian_object as go
+from . import colour
 
 FILE_GLOB = "*.ply;*.splat;*.spz"
 EXPORT_AXES_ITEMS = ((("AUTO", "As Imported", "The axes of the file the first object was imported from"),)
@@ -42,11 +43,13 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
         return ImportHelper.invoke(self, context, event)
 
     def execute(self, context):
+        from splatray.cli import trained_color_space
         start = time.perf_counter()
         meshes = []
         try:
             for path in self.paths():
                 meshes.append(go.import_file(path, self.file_axes))
+                meshes[-1].splatray.color_space = trained_color_space(path)
         except (ValueError, OSError) as error:
             for mesh in meshes:  # nothing of a failed import stays in the file
                 bpy.data.meshes.remove(mesh)
@@ -64,6 +67,9 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
         show_colors_in_solid_mode(context)
         count = sum(len(m.vertices) for m in meshes)
         self.report({"INFO"}, f"Imported {count:,} Gaussians in {time.perf_counter() - start:.2f} s")
+        warning = colour.view_transform_warning(context.scene)
+        if warning is not None:
+            self.report({"WARNING"}, f"{warning} (Render Properties > Splatray: Use Standard View)")
         return {"FINISHED"}
 
 
