@@ -113,8 +113,9 @@ class Cancelled(Exception):
 
 
 def render_frame(engine, depsgraph) -> None:
-    """One frame of a final render into engine's result."""
+    """One frame of a final render into engine's result (denoised unless Denoise is off)."""
     import splatray as sr
+    from splatray.denoise import denoise, required_outputs
 
     scene = depsgraph.scene
     settings = scene.splatray
@@ -143,12 +144,18 @@ def render_frame(engine, depsgraph) -> None:
         engine.update_stats("", f"{label} | Rendering {100 * fraction:.0f}%")
         return not engine.test_break()
 
+    denoising = settings.denoise_settings()
+    outputs = pass_outputs(depsgraph.view_layer, scene.render.film_transparent)
+    if denoising is not None:
+        outputs = tuple(dict.fromkeys(outputs + required_outputs(denoising)))
     engine.update_stats("", f"{label} | Building BVH")
     try:
-        image = sr.render(synced.scene, camera, progress=progress,
-                          outputs=pass_outputs(depsgraph.view_layer, scene.render.film_transparent), **options)
+        image = sr.render(synced.scene, camera, progress=progress, outputs=outputs, **options)
     except sr.RenderCancelled:
         raise Cancelled() from None
+    if denoising is not None:
+        engine.update_stats("", f"{label} | Denoising")
+        image.rgba = denoise(image, denoising)
     write_result(engine, camera, image, depsgraph.view_layer, film_transparent=scene.render.film_transparent)
     engine.update_stats("", f"{label} | {image.stats['seconds']:.2f} s")
 

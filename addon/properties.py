@@ -22,6 +22,8 @@ DISPLAY = {
     "transmittance_min": dict(precision=5), "adaptive_threshold": dict(default=0.01, precision=4),
     "density_scale": dict(soft_max=10.0), "volume_step_min": dict(precision=4, soft_max=1.0, unit="LENGTH"),
     "volume_step_max": dict(precision=3, soft_max=10.0, unit="LENGTH"), "volume_beta": dict(soft_max=5000.0),
+    "sample_clamp_direct": dict(soft_max=100.0), "sample_clamp_indirect": dict(soft_max=100.0),
+    "blur_glossy": dict(soft_max=5.0),
 }
 ENUM_ITEMS = {  # label and description of each member of the engine's enums
     "method": {
@@ -55,6 +57,23 @@ def blender_property(setting: Setting, **display):
         bounds["max"] = min(BLENDER_INT_MAX, setting.maximum if setting.maximum is not None else BLENDER_INT_MAX)
     options.update({key: value for key, value in bounds.items() if value is not None})
     return (IntProperty if setting.type is int else FloatProperty)(**options)
+COLOR_SPACE_ITEMS = (
+    ("srgb", "sRGB", "Display-referred colours, as 3DGS trains on photos: the render shows the trained picture"),
+    ("linear", "Linear", "Scene-linear colours, for captures trained on linear images"),
+)
+# Denoising is a step after the render (splatray.denoise), with Cycles' property names and defaults.
+INPUT_PASSES_ITEMS = (
+    ("RGB", "None", "Denoise from the colour alone"),
+    ("RGB_ALBEDO", "Albedo", "Use the albedo pass as a guide"),
+    ("RGB_ALBEDO_NORMAL", "Albedo and Normal", "Use the albedo and normal passes as guides"),
+)
+PREFILTER_ITEMS = (
+    ("NONE", "None", "The guides are taken as clean (no noise)"),
+    ("FAST", "Fast", "The denoiser allows for noise in the guides"),
+    ("ACCURATE", "Accurate", "The guides are denoised first"),
+)
+QUALITY_ITEMS = (("HIGH", "High", ""), ("BALANCED", "Balanced", ""), ("FAST", "Fast", ""))
+DENOISER_ITEMS = (("OPENIMAGEDENOISE", "OpenImageDenoise", "Intel's denoiser, on the CPU"),)
 
 
 class SplatrayRenderSettings(bpy.types.PropertyGroup):
@@ -67,6 +86,19 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
 
     VOLUME = tuple(name for name in SETTINGS if name == "density_scale" or name.startswith("volume_"))
 
+    # Denoising (Cycles' names and defaults): final renders, and the viewport.
+    use_denoising: BoolProperty(name="Denoise", default=True, description="Denoise the rendered image")
+    denoiser: EnumProperty(name="Denoiser", items=DENOISER_ITEMS, default="OPENIMAGEDENOISE")
+    denoising_input_passes: EnumProperty(name="Passes", items=INPUT_PASSES_ITEMS, default="RGB_ALBEDO_NORMAL")
+    denoising_prefilter: EnumProperty(name="Prefilter", items=PREFILTER_ITEMS, default="ACCURATE")
+    denoising_quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="HIGH")
+    use_preview_denoising: BoolProperty(name="Viewport Denoise", default=False,
+                                        description="Denoise the image in the 3D viewport")
+    preview_denoiser: EnumProperty(name="Viewport Denoiser", items=DENOISER_ITEMS, default="OPENIMAGEDENOISE")
+    preview_denoising_input_passes: EnumProperty(name="Passes", items=INPUT_PASSES_ITEMS, default="RGB_ALBEDO")
+    preview_denoising_prefilter: EnumProperty(name="Prefilter", items=PREFILTER_ITEMS, default="FAST")
+    preview_denoising_quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="BALANCED")
+
     def engine_settings(self, preview: bool = False, film_transparent: bool = True) -> dict:
         """Keyword arguments of splatray.render (method included); film_transparent is Blender's Film >
         Transparent: the camera then sees no world."""
@@ -76,6 +108,15 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
                        adaptive_threshold=self.adaptive_threshold if self.use_adaptive_sampling else 0.0,
                        transparent_background=bool(film_transparent))
         return options
+
+    def denoise_settings(self, preview: bool = False):
+        """splatray.denoise.DenoiseSettings of the final render (or the viewport), None when denoising is off."""
+        from splatray.denoise import DenoiseSettings
+        prefix = "preview_" if preview else ""
+        if not (self.use_preview_denoising if preview else self.use_denoising):
+            return None
+        return DenoiseSettings(*(getattr(self, f"{prefix}denoising_{name}")
+                                 for name in ("input_passes", "prefilter", "quality")))
 
 
 SplatrayRenderSettings.__annotations__.update(
@@ -102,6 +143,8 @@ class SplatrayMeshSettings(bpy.types.PropertyGroup):
     file_axes: EnumProperty(name="File Axes", items=AXES_ITEMS, default="RDF",
                             description="The axis convention of the file the cloud came from (export writes it)")
     source: StringProperty(name="Source", description="The file the cloud was imported from", subtype="FILE_PATH")
+    color_space: EnumProperty(name="Colour Space", items=COLOR_SPACE_ITEMS, default="srgb",
+                              description="What the Gaussians' colours are (the trainer records it)")
 
 
 class SplatrayPointCloudSettings(bpy.types.PropertyGroup):
@@ -110,6 +153,8 @@ class SplatrayPointCloudSettings(bpy.types.PropertyGroup):
     file_axes: EnumProperty(name="File Axes", items=AXES_ITEMS, default="BLENDER",
                             description="The axis convention of the file the cloud came from (export writes it)")
     source: StringProperty(name="Source", description="The file the cloud was imported from", subtype="FILE_PATH")
+    color_space: EnumProperty(name="Colour Space", items=COLOR_SPACE_ITEMS, default="srgb",
+                              description="What the Gaussians' colours are (the trainer records it)")
 
 
 class SplatrayOptimizeSettings(bpy.types.PropertyGroup):

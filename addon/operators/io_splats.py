@@ -11,6 +11,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from splatray.io import formats
 
 from .. import gaussian_object as go
+from . import colour
 
 FILE_GLOB = formats.file_glob()
 EXPORT_GLOB = formats.file_glob(formats.writable())
@@ -49,12 +50,14 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
         return ImportHelper.invoke(self, context, event)
 
     def execute(self, context):
+        from splatray.cli import trained_color_space
         start = time.perf_counter()
         native = None if self.representation == "AUTO" else self.representation == "NATIVE"
         imported = []
         try:
             for path in self.paths():
                 imported.append(go.import_file(path, self.file_axes, native=native))
+                imported[-1].splatray.color_space = trained_color_space(path)
         except (ValueError, OSError) as error:
             for data in imported:  # nothing of a failed import stays in the file
                 go.remove_data(data)
@@ -71,6 +74,9 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
             show_colors_in_solid_mode(context)
         count = sum(go.point_count(data) for data in imported)
         self.report({"INFO"}, f"Imported {count:,} Gaussians in {time.perf_counter() - start:.2f} s")
+        warning = colour.view_transform_warning(context.scene)
+        if warning is not None:
+            self.report({"WARNING"}, f"{warning} (Render Properties > Splatray: Use Standard View)")
         return {"FINISHED"}
 
 

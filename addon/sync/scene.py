@@ -32,6 +32,7 @@ class Placement:
     matrix: np.ndarray         # (4,4) float32 object-to-world
     name: str
     material_keys: tuple = ()  # mesh: the key of each material slot's material (SceneContents.materials)
+    color_space: str = "srgb"  # cloud: what its colours are (the object data's Colour Space)
 
 
 @dataclass
@@ -45,7 +46,7 @@ class SceneContents:
 
     def layout(self) -> tuple:
         # The cached data are shared between syncs and kept alive by the contents, so their ids identify them.
-        return (tuple((p.kind, id(p.data), p.material_keys) for p in self.placements),
+        return (tuple((p.kind, id(p.data), p.material_keys, p.color_space) for p in self.placements),
                 tuple(self.materials.items()), tuple(self.lights), self.world)
 
 
@@ -127,7 +128,8 @@ class SceneSync:
         for placement in contents.placements:
             if placement.kind == "cloud":
                 # The cached set itself: the scene stores it once however many placements share it.
-                instances.append(scene.add_cloud(placement.data, placement.matrix, placement.name))
+                instances.append(scene.add_cloud(placement.data, placement.matrix, placement.name,
+                                                 color_space=placement.color_space))
                 continue
             arrays = placement.data
             slots = np.asarray([material_ids[key] for key in placement.material_keys], np.int64)
@@ -155,7 +157,10 @@ class SceneSync:
             self.warn_once(f"{name}: {message}")
         if entry.gaussians is None:
             return 0
-        contents.placements.append(Placement("cloud", entry.gaussians, _matrix(instance.matrix_world), name))
+        settings = getattr(instance.object.original.data, "splatray", None)
+        color_space = getattr(settings, "color_space", "srgb")
+        contents.placements.append(Placement("cloud", entry.gaussians, _matrix(instance.matrix_world), name,
+                                             color_space=color_space))
         return 1
 
     def sync_mesh(self, contents: SceneContents, instance) -> int:

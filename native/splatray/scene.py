@@ -11,6 +11,10 @@ import numpy as np
 from . import _core
 from .cloud import GaussianCloud
 
+# A cloud's colour space (docs/rendering_model.md, Colour): "srgb", display-referred as 3DGS trains on photos (a
+# ray's composite of its Gaussians is sRGB-decoded into the light transport), or "linear", trained on linear data.
+COLOR_SPACES = ("srgb", "linear")
+
 
 def _matrix(matrix, what: str) -> np.ndarray:
     m = np.eye(4, dtype=np.float32) if matrix is None else np.ascontiguousarray(matrix, dtype=np.float32)
@@ -178,27 +182,39 @@ class Scene:
 
     def __init__(self) -> None:
         self._native = _core.Scene()
-        # id(cloud or set) -> (the object, kept alive so that its id cannot be reused; its prototype).
-        self._cloud_prototypes: dict[int, tuple[object, int]] = {}
+        # (id(cloud or set), colour space) -> (the object, kept alive so that its id cannot be reused; its
+        # prototype).
+        self._cloud_prototypes: dict[tuple[int, str | None], tuple[object, int]] = {}
         self._world = World()
         self.names: dict[int, str] = {}  # instance id -> name, for the user's bookkeeping
 
     def add_cloud(self, cloud: GaussianCloud | _core.GaussianSet, matrix=None, name: str | None = None,
-                  spatial_order: bool = True, lit: bool = False) -> int:
+                  spatial_order: bool = True, lit: bool = False, color_space: str = "srgb") -> int:
         """Places `cloud` (a GaussianCloud, or a set that gaussian_set built) with the object-to-world `matrix`
         (4x4); returns the instance id. The same cloud or set added again is stored once.
+
+        color_space: what the cloud's colours are, one of COLOR_SPACES.
 
         lit: scale each Gaussian's (captured) radiance by the share of the scene's light that reaches its centre
         past the meshes, computed once per frame, so that a mesh placed on a captured floor shadows it.
 
         spatial_order: see gaussian_set (ignored for a set, which is built already).
         """
-        key = id(cloud)
+        is_set = isinstance(cloud, _core.GaussianSet)
+        label = name or ("a Gaussian set" if is_set else cloud.source)
+        if color_space not in COLOR_SPACES:
+            raise ValueError(f"{label}: color_space '{color_space}' is not one of {COLOR_SPACES}")
+        # A cloud may be placed in both colour spaces (two prototypes); a prebuilt set is one prototype whose
+        # colours are read one way.
+        key = (id(cloud), None if is_set else color_space)
         if key not in self._cloud_prototypes:
-            built = cloud if isinstance(cloud, _core.GaussianSet) else gaussian_set(cloud, spatial_order)
+            built = cloud if is_set else gaussian_set(cloud, spatial_order)
+            built.display_referred = color_space == "srgb"
             self._cloud_prototypes[key] = (cloud, self._native.add_cloud(built))
-        default_name = cloud.source if isinstance(cloud, GaussianCloud) else "cloud"
-        return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or default_name, lit=lit)
+        elif is_set and cloud.display_referred != (color_space == "srgb"):
+            raise ValueError(f"{label}: already placed as {'linear' if color_space == 'srgb' else 'srgb'}; a set "
+                             "has one colour space (build another with gaussian_set)")
+        return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or label, lit=lit)
 
     def add_mesh(self, vertices, triangles, normals=None, uvs=None, material_ids=None, matrix=None,
                  name: str | None = None) -> int:

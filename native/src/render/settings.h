@@ -38,6 +38,15 @@ constexpr double kUnbounded = std::numeric_limits<double>::infinity();
       "Most surfaces a path passes through where a material's alpha lets it")                                         \
     X(int, russian_roulette_after, 3, 0, 1024, "Russian Roulette After",                                              \
       "Bounces after which a path may end at random, weighted by its throughput")                                     \
+    /* Cycles' remedies for fireflies, with its defaults (docs/rendering_model.md, Fireflies). */                     \
+    X(float, sample_clamp_direct, 0.0f, 0, kUnbounded, "Clamp Direct",                                                \
+      "A sample's light at the first surface is scaled down to this sum of RGB (0: off)")                             \
+    X(float, sample_clamp_indirect, 10.0f, 0, kUnbounded, "Clamp Indirect",                                           \
+      "A sample's light gathered after a bounce is scaled down to this sum of RGB (0: off)")                          \
+    X(float, blur_glossy, 1.0f, 0, 10, "Filter Glossy",                                                               \
+      "Roughens glossy lobes met after a blurry bounce, trading a little bias for far less noise")                    \
+    X(bool, caustics_reflective, true, 0, 1, "Reflective Caustics", "Glossy reflection after a diffuse bounce")       \
+    X(bool, caustics_refractive, true, 0, 1, "Refractive Caustics", "Refraction after a diffuse bounce")              \
     X(bool, transparent_background, true, 0, 1, "Transparent Background",                                             \
       "Blender's film transparent: the world lights the scene, the camera sees alpha 0 where it sees the world")      \
     X(float, adaptive_threshold, 0.0f, 0, 1, "Threshold",                                                             \
