@@ -78,12 +78,12 @@ def render(target: GaussianCloud | Scene, camera: Camera, method: str = "kbuffer
         raise TypeError(f"render: expected a GaussianCloud or a Scene, got {type(target).__name__}")
     native_camera, native_settings = camera.native(), options.native()
     start = time.perf_counter()
-    scene._native.prepare(options.alpha_min, options.bound_scale)
+    native_scene = scene.prepare(options)
     built = time.perf_counter()
 
     arrays = {name: OUTPUTS[name].new_array(camera.height, camera.width) for name in names}
     control = _core.RenderControl()
-    stats = _run(lambda: _core.render_tiles(scene._native, native_camera, native_settings, arrays, 0,
+    stats = _run(lambda: _core.render_tiles(native_scene, native_camera, native_settings, arrays, 0,
                                             native_camera.tile_count, control), control, progress)
     done = time.perf_counter()
     return Image(**arrays, stats=dict(stats, seconds=done - built, build_seconds=built - start,

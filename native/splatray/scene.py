@@ -281,6 +281,13 @@ class Scene:
             raise ValueError(f"Scene.set_matrix: no instance {instance} (the scene has {self.instance_count})")
         self._native.set_instance_matrix(instance, _matrix(matrix, f"instance '{self.names[instance]}'"))
 
+    def prepare(self, settings) -> _core.Scene:
+        """Builds (or, after set_matrix, updates) the BVH for `settings` (a RenderSettings: its alpha_min and
+        bound_scale size the Gaussians' bounds) and returns the engine's scene, which render and the backward
+        pass of training trace."""
+        self._native.prepare(settings.alpha_min, settings.bound_scale)
+        return self._native
+
     def _place(self, kind: str, prototype: int, matrix, name: str, lit: bool = False) -> int:
         instance = self._native.add_instance(kind, prototype, _matrix(matrix, f"{kind} '{name}'"), lit)
         self.names[instance] = name
