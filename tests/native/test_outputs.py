@@ -61,7 +61,7 @@ def test_training_asks_for_rgba_alone_and_gets_the_render():
     camera = sr.Camera.look_at((0, -0.4, -2.5), (0, 0, 0), (0, -1, 0), 50, 40, 32)
     rgba = DifferentiableRender(parameters).forward(camera)
     scene = sr.Scene()
-    scene.add_cloud(parameters.to_cloud(), spatial_order=False)
+    scene.add_cloud(parameters.to_cloud(), spatial_order=False, color_space="linear")  # as training renders
     np.testing.assert_array_equal(rgba, sr.render(scene, camera).rgba)
     assert rgba[..., 3].max() > 0.5
 
@@ -69,7 +69,7 @@ def test_training_asks_for_rgba_alone_and_gets_the_render():
 def test_render_tiles_checks_the_named_arrays():
     scene, camera = small_scene()
     native, settings = camera.native(), sr.RenderSettings().native()
-    scene._native.prepare(settings.alpha_min, settings.bound_scale)
+    native_scene = scene.prepare(settings)
     h, w = camera.height, camera.width
     cases = [({"colour": np.zeros((h, w, 4), np.float32)}, "unknown output 'colour'"),
              ({"rgba": np.zeros((h, w, 3), np.float32)}, "output 'rgba' must be a C-contiguous float32"),
@@ -77,6 +77,6 @@ def test_render_tiles_checks_the_named_arrays():
              ({"depth": np.zeros((h + 1, w), np.float32)}, "output 'depth'")]
     for arrays, message in cases:
         with pytest.raises(ValueError, match=message):
-            _core.render_tiles(scene._native, native, settings, arrays, 0, native.tile_count)
+            _core.render_tiles(native_scene, native, settings, arrays, 0, native.tile_count)
     with pytest.raises(ValueError, match="outputs"):
         sr.render(scene, camera, outputs=("rgba", "position"))
