@@ -533,8 +533,8 @@ def test_render_settings_panels_show_every_setting(bpy_scene, addon):
     ui = addon.ui
     context = SimpleNamespace(scene=bpy_scene, view_layer=bpy_scene.view_layers[0], engine="SPLATRAY")
     drawn = []
-    for panel in (ui.SPLATRAY_PT_render, ui.SPLATRAY_PT_light_paths, ui.SPLATRAY_PT_render_advanced,
-                  ui.SPLATRAY_PT_passes):
+    for panel in (ui.SPLATRAY_PT_render, ui.SPLATRAY_PT_light_paths, ui.SPLATRAY_PT_denoising,
+                  ui.SPLATRAY_PT_render_advanced, ui.SPLATRAY_PT_passes):
         assert panel.poll(context)
         panel.draw(SimpleNamespace(layout=LayoutRecorder(drawn)), context)
     shown = {name for data, name in drawn}

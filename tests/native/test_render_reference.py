@@ -92,13 +92,13 @@ def test_reference_single_gaussian_head_on():
     # 33x21 pixels: the centre pixel's ray passes exactly through the mean.
     cam = sr.Camera.look_at((0, 0, 0), (0, 0, -1), (0, 1, 0), 40.0, 33, 21)
     cloud = sr.GaussianCloud.from_colors([[0, 0, -5]], [[0.3, 0.2, 0.5]], [[1, 0, 0, 0]], [0.7], [[0.2, 0.4, 0.9]])
-    ref = render_reference(cloud, cam)
+    ref = render_reference(cloud, cam, color_space="linear")
     o, c = float(cloud.opacities[0]), 0.5 + SH_C0 * cloud.sh[0, 0].astype(np.float64)
     np.testing.assert_allclose(ref.rgba[10, 16], [*(o * c), o], rtol=1e-12)
     assert ref.depth[10, 16] == pytest.approx(5.0, rel=1e-12) and ref.hits[10, 16] == 1
     # Off-axis, isotropic: the peak is the ray's closest approach r to the mean, alpha = o exp(-r²/2s²).
     iso = sr.GaussianCloud.from_colors([[0.4, -0.2, -5]], [[0.3] * 3], [[1, 0, 0, 0]], [0.7], [[0.2, 0.4, 0.9]])
-    ref = render_reference(iso, cam)
+    ref = render_reference(iso, cam, color_space="linear")
     _, dirs = cam.pixel_rays()
     mu = iso.means[0].astype(np.float64)
     for j, i in [(3, 25), (10, 16), (0, 0)]:
@@ -118,13 +118,13 @@ def test_reference_alpha_max_and_sorting():
     # Index 0 is behind index 1: the front one (green, opacity 1 clamped to 0.99) must come first.
     cloud = sr.GaussianCloud.from_colors([[0, 0, -6], [0, 0, -4]], [[0.5] * 3] * 2, [[1, 0, 0, 0]] * 2,
                                          [0.6, 1.0], [red, green])
-    px = render_reference(cloud, cam).rgba[2, 2]
+    px = render_reference(cloud, cam, color_space="linear").rgba[2, 2]
     a_front, a_back = 0.99, float(np.float32(0.6))
     expected = a_front * np.array(green) + (1 - a_front) * a_back * np.array(red)
     np.testing.assert_allclose(px[:3], expected, atol=1e-6)
     assert px[3] == pytest.approx(a_front + (1 - a_front) * a_back)
     # Reversed order (the teeth switch) composites red first.
-    back = render_reference(cloud, cam, order="reversed").rgba[2, 2]
+    back = render_reference(cloud, cam, order="reversed", color_space="linear").rgba[2, 2]
     assert back[0] > 0.5 and back[1] < 0.5
 
 
@@ -135,7 +135,7 @@ def test_reference_early_stop_and_ties():
     colors[np.arange(n), np.arange(n) % 3] = 1.0
     cloud = sr.GaussianCloud.from_colors(np.tile([0, 0, -5.0], (n, 1)), np.full((n, 3), 0.4),
                                          np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.5), colors)
-    ref = render_reference(cloud, cam)
+    ref = render_reference(cloud, cam, color_space="linear")
     # T before hit i is 2^-i: hits 0..13 are composited (2^-13 >= 1e-4), after the 14th T = 2^-14 < 1e-4.
     assert ref.hits[1, 1] == 14
     # Equal t*: ties by index, so hit i has weight 2^-(i+1) and colour i % 3.

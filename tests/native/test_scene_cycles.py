@@ -40,14 +40,16 @@ def cycles():
 def compare(cycles, spec: SceneSpec, *, spp: int, cycles_spp: int, max_bounces: int, diffuse_bounces: int = 4,
             glossy_bounces: int = 4, transmission_bounces: int = 8, transparent_bounces: int = 8,
             transparent_background: bool = False, channels: int = 3, russian_roulette_after: int | None = None):
-    """Renders `spec` in both; Russian roulette is off in both unless `russian_roulette_after` is given."""
+    """Renders `spec` in both; Russian roulette is off in both unless `russian_roulette_after` is given, and so are
+    the firefly remedies (cycles_reference sets no clamp and no Filter Glossy)."""
     bounces = dict(max_bounces=max_bounces, diffuse_bounces=diffuse_bounces, glossy_bounces=glossy_bounces,
                    transmission_bounces=transmission_bounces, transparent_bounces=transparent_bounces)
     roulette = russian_roulette_after is not None
     reference = cycles(spec, samples=cycles_spp, transparent_background=transparent_background,
                        russian_roulette=roulette, **bounces)
     image = sr.render(build_scene(spec), spec.camera, spp=spp, transparent_background=transparent_background,
-                      russian_roulette_after=russian_roulette_after if roulette else max_bounces, **bounces)
+                      russian_roulette_after=russian_roulette_after if roulette else max_bounces,
+                      sample_clamp_indirect=0.0, blur_glossy=0.0, **bounces)
     ours, theirs = image.rgba[..., :channels], reference[..., :channels]
     assert np.isfinite(ours).all()
     db, ratio = psnr(ours, theirs), float(ours.mean() / theirs.mean())

@@ -90,6 +90,7 @@ def test_reference_single_gaussian_absorbs_its_opacity():
         share = math.erf(math.sqrt(2 * math.log(opacity * 255)) / math.sqrt(2))
         alpha = 1 - (1 - opacity) ** share
         colour = 0.5 + SH_C0 * 0.3
+        colour = ((colour + 0.055) / 1.055) ** 2.4  # an sRGB cloud's colour as light (docs/rendering_model.md)
         for img in (render_volume_reference(cloud, camera).rgba, sr.render(cloud, camera, method="volume").rgba):
             np.testing.assert_allclose(img[0, 0, 3], alpha, rtol=2e-4)
             np.testing.assert_allclose(img[0, 0, :3], alpha * colour, rtol=2e-4)
