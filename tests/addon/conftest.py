@@ -25,12 +25,13 @@ def addon():
 
 @pytest.fixture
 def bpy_scene(addon):
-    """An empty scene rendered by SPLATRAY, view transform Standard (pixel values untouched)."""
+    """An empty scene rendered by SPLATRAY, view transform Standard and no denoising (pixel values untouched)."""
     import bpy
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = "SPLATRAY"
     scene.view_settings.view_transform = "Standard"
+    scene.splatray.use_denoising = False
     scene.render.film_transparent = True
     scene.render.resolution_percentage = 100
     scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"

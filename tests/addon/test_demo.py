@@ -37,6 +37,7 @@ def test_f12_renders_the_demo_scene(addon, demo_blend, tmp_path):
     assert scene.render.engine == "SPLATRAY" and not scene.render.film_transparent
     scene.render.resolution_percentage = 12  # 96 x 54
     scene.splatray.samples = 2
+    scene.splatray.use_denoising = False  # compared with the engine's image as it is
     scene.view_settings.view_transform = "Standard"
     scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
     scene.render.image_settings.color_depth = "32"
