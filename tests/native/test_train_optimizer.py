@@ -18,18 +18,21 @@ SIZE = 32
 
 
 def synthetic_views(count: int = 12, method: str = "kbuffer") -> list[View]:
-    """Views around 24 known Gaussians, rendered by the engine's `method` over black."""
+    """Views around 24 known Gaussians, rendered by the engine's `method` over black: their composite itself, as
+    a photo holds what a 3DGS model is trained to show (color_space linear: no decode)."""
     rng = np.random.default_rng(1)
     n = 24
     truth = sr.GaussianCloud.from_colors(rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.08, 0.2, (n, 3)),
                                          rng.normal(size=(n, 4)), rng.uniform(0.5, 0.95, n),
                                          rng.uniform(0.1, 0.9, (n, 3))).sanitized()
+    scene = sr.Scene()
+    scene.add_cloud(truth, color_space="linear")
     views = []
     for i in range(count):
         angle = 2 * np.pi * i / count
         camera = sr.Camera.look_at((3 * np.cos(angle), 3 * np.sin(angle), 0.8 * (-1) ** i), (0, 0, 0), (0, 0, 1),
                                    40, SIZE, SIZE)
-        image = sr.render(truth, camera, method=method).rgba[..., :3]
+        image = sr.render(scene, camera, method=method).rgba[..., :3]
         views.append(View(f"view{i}", camera, np.ascontiguousarray(image)))
     return views
 
