@@ -160,16 +160,30 @@ def paired_ratio(ours: list[dict], theirs: list[dict], our_key: str, their_key: 
     return common.median(a[our_key] / b[their_key] for a, b in zip(ours, theirs))
 
 
-def run_mixed(seal, plan: Plan) -> tuple[dict, dict]:
-    """The mixed scene (splatray), its mesh-only part (splatray and Cycles), interleaved; returns results, images."""
+MIXED_SETTINGS = dict(**BOUNCES, **SPLATRAY_NO_ROULETTE, transparent_background=False)
+
+
+def baseline_job(argument: str) -> dict:
+    """The mixed scene's splatray render at `size spp` (run by either engine: the baseline's job)."""
+    size, spp = (int(x) for x in argument.split())
+    return splatray_run(mesh_spec(size), sr.load(common.data_path(SEAL)), spp, **MIXED_SETTINGS)[0]
+
+
+def run_mixed(seal, plan: Plan, baseline: common.Baseline | None = None) -> tuple[dict, dict]:
+    """The mixed scene (splatray; and the baseline engine's, if given), its mesh-only part (splatray and Cycles),
+    interleaved; returns results, images."""
     spec = mesh_spec(plan.size)
-    settings = dict(**BOUNCES, **SPLATRAY_NO_ROULETTE, transparent_background=False)
+    settings = MIXED_SETTINGS
     runs = {"splatray mixed": [], "splatray mesh only": [], "Cycles mesh only": []}
+    if baseline is not None:
+        runs["baseline splatray mixed"] = []
     images, loads = {}, []
     for i in range(plan.rounds):
         loads.append(common.cpu_load())
         m, images["splatray mixed"] = splatray_run(spec, seal, plan.spp, **settings)
         runs["splatray mixed"].append(m)
+        if baseline is not None:
+            runs["baseline splatray mixed"].append(baseline.run("mixed", f"{plan.size} {plan.spp}"))
         m, images["splatray mesh only"] = splatray_run(spec, None, plan.spp, **settings)
         runs["splatray mesh only"].append(m)
         m, images["Cycles mesh only"] = cycles_run(spec, plan.spp, **BOUNCES, russian_roulette=False)
@@ -188,6 +202,9 @@ def run_mixed(seal, plan: Plan) -> tuple[dict, dict]:
         "mesh_call_vs_cycles_mesh_call": paired_ratio(runs["splatray mesh only"], runs["Cycles mesh only"],
                                                       "call_seconds", "call_seconds"),
     }
+    if baseline is not None:
+        results["against_baseline"] = common.baseline_comparison(baseline.version, runs["splatray mixed"],
+                                                                 runs["baseline splatray mixed"])
     clipped = [np.clip(x, 0.0, 1.0) for x in (ours_mesh, theirs)]
     results["mesh_only_agreement"] = {
         "psnr_rgb_splatray_vs_cycles": psnr(ours_mesh, theirs),
@@ -389,6 +406,7 @@ sampling seconds). Medians of {plan['rounds']} interleaved rounds (mixed scene) 
 {text['measurements']}
 
 {text['ratios']}
+{common.baseline_text(results['mixed'].get('against_baseline'), 'the mixed-scene render')}
 
 Mesh-only part, splatray against Cycles at {plan['spp']} spp, as a check that both render the same scene:
 mean brightness ratio {agreement['mean_ratio_splatray_over_cycles']:.4f}, median ratio
@@ -422,7 +440,8 @@ pixel-sampling noise, alike for both renderers.
 
 
 def main() -> None:
-    quick, out = common.bench_arguments(__doc__, "a smoke run at small sizes with single rounds")
+    quick, out, baseline = common.baseline_arguments(__doc__, "a smoke run at small sizes with single rounds",
+                                                     {"mixed": baseline_job})
     plan = QUICK if quick else FULL
     command = f".venv/bin/python bench/{NAME}.py" + (" --quick" if quick else "")
 
@@ -432,7 +451,9 @@ def main() -> None:
     print(f"{seal}; mixed scene {plan.size}x{plan.size} at {plan.spp} spp, splats only {plan.splat_size}x"
           f"{plan.splat_size} at {plan.splat_spp} spp, {THREADS} threads", flush=True)
 
-    mixed, mixed_images = run_mixed(seal, plan)
+    mixed, mixed_images = run_mixed(seal, plan, baseline)
+    if baseline is not None:
+        baseline.close()
     splats, splat_images = run_splats(seal, plan)
     results = {
         "benchmark": NAME, "command": command,

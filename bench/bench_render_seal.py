@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_render_seal.py            # the full run (a few minutes)
     .venv/bin/python bench/bench_render_seal.py --quick    # a smoke run at 128x128, into out/bench_quick/
+    .venv/bin/python bench/bench_render_seal.py --baseline /tmp/old-venv/bin/python  # also old code vs this
 
 Accuracy is the PSNR of premultiplied RGB (the image over black) against splatray's `exact` method, the
 reference of the rendering model. Writes bench_render_seal.json, .png and .md into docs/ (or --out).
@@ -446,6 +447,8 @@ faster); whole call vs scene + first render **{ratio['call_vs_scene_plus_first_r
 
 {order_text}
 
+{common.baseline_text(results['against_baseline'], 'the default render')}
+
 ## Floors
 
 {text_tables['floors']}
@@ -476,13 +479,35 @@ How it differs from the rendering model, and so where its PSNR goes:
 """)
 
 
+BASELINE_RUNS = 7  # interleaved pairs of this code's and the baseline's default render
+
+
+def baseline_job(size: str) -> dict:
+    """The default render of the seal at size x size, whole call and render alone (run by either engine)."""
+    cloud = sr.load(common.data_path(SEAL))
+    image, call = render_once(defaults_variant(cloud), seal_camera(int(size)))
+    return {"render_seconds": image.stats["seconds"], "call_seconds": call}
+
+
+def run_against_baseline(cloud, camera, baseline: common.Baseline, runs: int) -> dict:
+    """This code's default render and the baseline's, in turns."""
+    ours, theirs = [], []
+    baseline.run("render", str(camera.width))  # warm-up
+    for _ in range(runs):
+        image, call = render_once(defaults_variant(cloud), camera)
+        ours.append({"render_seconds": image.stats["seconds"], "call_seconds": call})
+        theirs.append(baseline.run("render", str(camera.width)))
+    return common.baseline_comparison(baseline.version, ours, theirs)
+
+
 def all_measurements(reference, defaults, file_order, sweeps) -> list[Measurement]:
     rows = [reference, defaults] + ([file_order] if file_order is not None else [])
     return rows + [m for points in sweeps.values() for m in points]
 
 
 def main() -> None:
-    quick, out = common.bench_arguments(__doc__, "a smoke run at 128x128 with single runs")
+    quick, out, baseline = common.baseline_arguments(__doc__, "a smoke run at 128x128 with single runs",
+                                                     {"render": baseline_job})
     plan = QUICK if quick else FULL
 
     load_at_start = common.cpu_load()
@@ -497,6 +522,11 @@ def main() -> None:
     defaults, kbuffer_rgb, file_order = run_defaults(cloud, camera, plan, exact_rgb)
     sweeps = run_sweeps(cloud, camera, plan, exact_rgb)
     mitsuba = run_mitsuba(cloud, camera, plan, exact_rgb)
+    comparison = None
+    if baseline is not None:
+        comparison = run_against_baseline(cloud, camera, baseline, 1 if quick else BASELINE_RUNS)
+        baseline.close()
+        print(common.baseline_text(comparison, 'the default render'))
 
     ratio = ratios(defaults, mitsuba["summary"])
     results = {
@@ -508,7 +538,7 @@ def main() -> None:
         "exact": reference.summary(), "kbuffer_defaults": defaults.summary(),
         "file_order": None if file_order is None else file_order.summary(),
         "sweeps": {name: [m.summary() for m in points] for name, points in sweeps.items()},
-        "mitsuba": mitsuba["summary"], "ratios": ratio,
+        "mitsuba": mitsuba["summary"], "ratios": ratio, "against_baseline": comparison,
         "floors": floors(defaults, mitsuba["summary"], ratio, plan.size, sweeps),
     }
 

@@ -25,17 +25,105 @@ DATA_ROOTS = (REPO_ROOT.parent / "shared" / "data", REPO_ROOT / "tests" / "data"
 DOCS = REPO_ROOT / "docs"
 
 
-def bench_arguments(doc: str, quick_help: str):
-    """The options every benchmark takes: --quick (a smoke run) and --out. Returns (quick, output folder):
-    docs/ for a full run, out/bench_quick/ (ignored by git) for a quick one, unless --out says otherwise."""
+def _parser(doc: str, quick_help: str):
     import argparse
 
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help=quick_help)
     parser.add_argument("--out", type=Path, default=None,
                         help="folder for the JSON, PNG and Markdown (docs/; out/bench_quick/ with --quick)")
+    return parser
+
+
+def _output_folder(args) -> Path:
+    return args.out or (REPO_ROOT / "out" / "bench_quick" if args.quick else DOCS)
+
+
+def bench_arguments(doc: str, quick_help: str):
+    """The options every benchmark takes: --quick (a smoke run) and --out. Returns (quick, output folder):
+    docs/ for a full run, out/bench_quick/ (ignored by git) for a quick one, unless --out says otherwise."""
+    args = _parser(doc, quick_help).parse_args()
+    return args.quick, _output_folder(args)
+
+
+def baseline_arguments(doc: str, quick_help: str, jobs: dict):
+    """bench_arguments, and --baseline PYTHON: an interpreter with another build of the engine (the old code),
+    which runs the benchmark's `jobs` ({name: callable(str) -> dict of seconds}) on request, interleaved with
+    this run's renders. Returns (quick, output folder, Baseline or None). Started as a baseline's worker (the
+    hidden --baseline-worker), it serves the jobs and exits."""
+    import argparse
+
+    parser = _parser(doc, quick_help)
+    parser.add_argument("--baseline", metavar="PYTHON",
+                        help="a Python whose splatray is the code to compare against, e.g. main's engine in "
+                             "another venv: its renders interleave with this run's and the JSON holds the ratios")
+    parser.add_argument("--baseline-worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    return args.quick, args.out or (REPO_ROOT / "out" / "bench_quick" if args.quick else DOCS)
+    if args.baseline_worker:
+        serve_baseline(jobs)
+        raise SystemExit(0)
+    baseline = Baseline(args.baseline, Path(sys.argv[0]).resolve()) if args.baseline else None
+    return args.quick, _output_folder(args), baseline
+
+
+class Baseline:
+    """The benchmark script run by another Python as a worker: run(job, argument) renders there and returns the
+    job's dict (its seconds), so that old and new code take turns on the same machine in the same run."""
+
+    def __init__(self, python: str, script: Path):
+        import subprocess
+
+        self.python = python
+        self.process = subprocess.Popen([python, str(script), "--baseline-worker"], stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, text=True, cwd=str(script.parent))
+        self.version = self.run("version", "")["splatray"]
+
+    def run(self, job: str, argument: str) -> dict:
+        self.process.stdin.write(json.dumps([job, argument]) + "\n")
+        self.process.stdin.flush()
+        line = self.process.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the baseline worker ({self.python}) stopped")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        self.process.wait(timeout=60)
+
+
+def serve_baseline(jobs: dict) -> None:
+    """The worker's loop: one [job, argument] JSON line in, the job's result as one JSON line out."""
+    import splatray
+
+    jobs = dict(jobs, version=lambda _argument: {"splatray": str(Path(splatray.__file__).parent)})
+    real_stdout = sys.stdout
+    sys.stdout = sys.stderr  # anything the jobs print stays off the protocol
+    for line in sys.stdin:
+        job, argument = json.loads(line)
+        real_stdout.write(json.dumps(jsonable(jobs[job](argument))) + "\n")
+        real_stdout.flush()
+
+
+def baseline_comparison(version: str, ours: list[dict], theirs: list[dict]) -> dict:
+    """Interleaved runs of this code and the baseline (dicts with render_seconds and call_seconds), and for each
+    the median and spread of this / baseline over the pairs (below 1: this code is faster)."""
+    comparison = {"baseline": version, "runs": len(ours), "this": ours, "baseline_runs": theirs}
+    for key in ("render_seconds", "call_seconds"):
+        ratios = [a[key] / b[key] for a, b in zip(ours, theirs)]
+        comparison[f"{key}_ratio"] = {"median": median(ratios), "min": min(ratios), "max": max(ratios),
+                                      "runs": ratios}
+    return comparison
+
+
+def baseline_text(comparison: dict | None, what: str) -> str:
+    """The comparison with the baseline in a sentence (empty without one)."""
+    if comparison is None:
+        return ""
+    render, call = comparison["render_seconds_ratio"], comparison["call_seconds_ratio"]
+    return (f"Against the baseline engine (`--baseline`, {comparison['baseline']}), {comparison['runs']} "
+            f"interleaved pairs of {what}, this code / baseline: render alone median **{render['median']:.3f}** "
+            f"(range {render['min']:.3f} to {render['max']:.3f}), whole call median **{call['median']:.3f}** "
+            f"(range {call['min']:.3f} to {call['max']:.3f}).")
 
 
 def data_path(relative: str) -> Path:
