@@ -215,11 +215,10 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         return;
     }
     if (context->query == GaussianQuery::overlap) return cloud_overlap(args, context, *geometry, p);
-    double peaks[kMaxCallbackRays], dds[kMaxCallbackRays];
-    float log_alphas[kMaxCallbackRays];
+    float peaks[kMaxCallbackRays], dds[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
     const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = profile.peak;
-        dds[i] = profile.dd;
+        peaks[i] = float(profile.peak);
+        dds[i] = float(profile.dd);
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     const GaussianResponse& response = *context->response;
@@ -228,12 +227,12 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
     for (unsigned i = 0; i < n; ++i) {
         const float tfar = RTCRayN_tfar(rays, args->N, i);
         candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) &
-                               (float(peaks[i]) <= tfar)) << i;
+                               (peaks[i] <= tfar)) << i;
     }
     for (; candidates != 0; candidates &= candidates - 1) {
         const unsigned i = unsigned(__builtin_ctz(candidates));
         const unsigned ray = RTCRayN_id(rays, args->N, i);
-        float t = float(peaks[i]), alpha = peak_alpha(log_alphas[i], response);
+        float t = peaks[i], alpha = peak_alpha(log_alphas[i], response);
         // Hits lie beyond the start (order_key needs positive t): one the ray starts inside is seen from there.
         if (inside_alpha(peaks[i], dds[i], context->starts[ray], t, alpha) && !(t <= RTCRayN_tfar(rays, args->N, i)))
             continue;
@@ -255,16 +254,15 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
             if (args->valid[i]) RTCRayN_tfar(ray, n, i) = -std::numeric_limits<float>::infinity();
         return;
     }
-    double peaks[kMaxCallbackRays], dds[kMaxCallbackRays];
-    float log_alphas[kMaxCallbackRays];
+    float peaks[kMaxCallbackRays], dds[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
     const unsigned count = packet_profiles(p, ray, n, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = profile.peak;
-        dds[i] = profile.dd;
+        peaks[i] = float(profile.peak);
+        dds[i] = float(profile.dd);
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     for (unsigned i = 0; i < count; ++i) {
         if (!args->valid[i]) continue;
-        float t = float(peaks[i]);
+        float t = peaks[i];
         float& tfar = RTCRayN_tfar(ray, n, i);
         // Order does not matter for a product: multiply as met, stop once nothing gets through. Only that stop is
         // a blocking hit: Embree 3 reads it from tfar = -inf, Embree 4 from the valid mask, so both are set.
