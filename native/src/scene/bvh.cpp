@@ -107,6 +107,7 @@ inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
 // Beyond this many standard deviations of its profile along the ray, a Gaussian lies wholly ahead of the ray's
 // start (the share behind, erfc(6 / sqrt 2) / 2 = 1e-9, is below float precision).
 constexpr double kWhollyAheadSigmas = 6;
+constexpr float kWhollyAheadSigmasSquared = float(kWhollyAheadSigmas * kWhollyAheadSigmas);
 
 // A ray that starts inside a Gaussian (docs/rendering_model.md) sees the share f of its optical depth that lies
 // beyond the start, f = erfc(-(peak - start) sqrt(dd) / sqrt 2) / 2: alpha = 1 - (1 - peak alpha)^f, at the start
@@ -222,19 +223,22 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     const GaussianResponse& response = *context->response;
-    // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably).
-    uint32_t candidates = 0;
+    // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably), and
+    // those that may start inside the Gaussian: not wholly ahead of tnear, which is at or beyond the ray's start.
+    uint32_t candidates = 0, near_start = 0;
     for (unsigned i = 0; i < n; ++i) {
-        const float tfar = RTCRayN_tfar(rays, args->N, i);
+        const float tfar = RTCRayN_tfar(rays, args->N, i), ahead = peaks[i] - RTCRayN_tnear(rays, args->N, i);
         candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) &
                                (peaks[i] <= tfar)) << i;
+        near_start |= uint32_t(!((ahead > 0) & (ahead * ahead * dds[i] >= kWhollyAheadSigmasSquared))) << i;
     }
     for (; candidates != 0; candidates &= candidates - 1) {
         const unsigned i = unsigned(__builtin_ctz(candidates));
         const unsigned ray = RTCRayN_id(rays, args->N, i);
         float t = peaks[i], alpha = peak_alpha(log_alphas[i], response);
         // Hits lie beyond the start (order_key needs positive t): one the ray starts inside is seen from there.
-        if (inside_alpha(peaks[i], dds[i], context->starts[ray], t, alpha) && !(t <= RTCRayN_tfar(rays, args->N, i)))
+        if ((near_start >> i & 1) && inside_alpha(peaks[i], dds[i], context->starts[ray], t, alpha) &&
+            !(t <= RTCRayN_tfar(rays, args->N, i)))
             continue;
         if (!(alpha >= response.alpha_min)) continue;
         const GaussianHit hit{args->primID, t, alpha, args->context->instID[0]};
@@ -269,9 +273,10 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
         const GaussianResponse& response = *context->response;
         if (log_alphas[i] >= response.log_alpha_min) {
             float alpha = peak_alpha(log_alphas[i], response);
-            const float start = context->starts[RTCRayN_id(ray, n, i)];
-            const bool inside = inside_alpha(peaks[i], dds[i], start, t, alpha);
-            if ((inside || t > RTCRayN_tnear(ray, n, i)) && t < tfar && alpha >= response.alpha_min)
+            const float tnear = RTCRayN_tnear(ray, n, i), ahead = t - tnear;
+            const bool inside = !(ahead > 0 && ahead * ahead * dds[i] >= kWhollyAheadSigmasSquared) &&
+                                inside_alpha(peaks[i], dds[i], context->starts[RTCRayN_id(ray, n, i)], t, alpha);
+            if ((inside || t > tnear) && t < tfar && alpha >= response.alpha_min)
                 context->transmittance *= 1.0f - alpha;
         }
         if (context->transmittance < context->transmittance_min)
