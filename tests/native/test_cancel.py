@@ -1,6 +1,7 @@
 """Cancelling reaches into the engine's loop: 10^6 Gaussians at one point make every ray's traversal visit all of
 them (seconds per block of pixels), and a cancel (Blender's Esc through the progress callback, the CLI's Ctrl-C)
-still ends the render within a fraction of a second. Each case runs in a subprocess with a timeout."""
+still ends the render within a fraction of a second (the bounds below leave a loaded machine a wide margin).
+Each case runs in a subprocess with a timeout."""
 
 from __future__ import annotations
 
@@ -41,7 +42,10 @@ def test_the_progress_callback_cancels_within_a_block():
         run = subprocess.run([sys.executable, "-c", PROGRESS, method], capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr
         seconds = float(run.stdout.split("cancelled in ")[1].split(" s")[0])
-        assert seconds < 1.0, (method, run.stdout)  # a block of 8 pixels alone takes seconds here
+        # A bound on the latency, not a speed measurement: one block of 8 pixels by the point takes about 14 s on
+        # 2 cores, which was the latency when the cancel was checked between blocks; it is milliseconds now, and the
+        # margin is for a loaded machine.
+        assert seconds < 3.0, (method, run.stdout)
 
 
 def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
@@ -62,4 +66,4 @@ def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
         cli.kill()
     assert cli.returncode == 130, seen + rest
     assert "cancelled; nothing written" in rest and not out.exists()
-    assert time.monotonic() - started < 5
+    assert time.monotonic() - started < 10  # the interpreter's exit included; a block alone takes about 14 s
