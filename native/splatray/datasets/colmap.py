@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import check_views_face_scene, colmap_model_folder
 from .lens import IdealCameras, Lens
-from .nerf_synthetic import View, read_rgba
+from .nerf_synthetic import read_rgba
+from .views import View, check_views_face_scene
 
 # model id: (name, parameter count); COLMAP's numbering.
 CAMERA_MODELS = {
@@ -303,6 +303,13 @@ def _image_lens(lens: Lens, width: int, height: int) -> Lens | None:
     if factor >= 2 and all(size in (math.floor(full / factor), math.ceil(full / factor))
                            for size, full in ((width, lens.width), (height, lens.height))):
         return lens.scaled(width / lens.width, height / lens.height, width, height)
+    return None
+
+
+def colmap_model_folder(folder: Path) -> Path | None:
+    for candidate in (folder / "sparse" / "0", folder / "sparse", folder):
+        if any((candidate / f"cameras.{ext}").is_file() for ext in ("txt", "bin")):
+            return candidate
     return None
 
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import check_views_face_scene
 from .lens import IdealCameras, Lens
-from .nerf_synthetic import View, _frame_matrix, _image_path, read_json_object, read_rgba
+from .nerf_synthetic import _frame_matrix, _image_path, read_json_object, read_rgba
+from .views import View, check_views_face_scene
 
 INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y")
 DISTORTION = ("k1", "k2", "k3", "k4", "p1", "p2")

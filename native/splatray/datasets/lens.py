@@ -61,10 +61,6 @@ class Lens:
     def k(self, name: str) -> float:
         return float(self.coefficients.get(name, 0.0))
 
-    @property
-    def is_distorted(self) -> bool:
-        return any(v != 0 for v in self.coefficients.values())
-
     def scaled(self, sx: float, sy: float, width: int, height: int) -> "Lens":
         """The same lens for the image resized to width x height (sx, sy: new size over old)."""
         return Lens(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy, self.model,

@@ -10,22 +10,15 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from ..camera import Camera
+from .views import View
 
 IMAGE_EXTENSIONS = ("", ".png", ".exr", ".jpg", ".jpeg", ".tif", ".tiff")
-
-
-@dataclass
-class View:
-    name: str
-    camera: Camera
-    image: np.ndarray  # (H,W,3) float32, composited over the dataset's background
 
 
 def read_json_object(path: Path, missing_hint: str) -> dict:

@@ -6,7 +6,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..cloud import GaussianCloud, MIN_SCALE
+from ..cloud import GaussianCloud
 
 # The parameter arrays, in a fixed order (checkpoints, the optimiser and the gradients all use it).
 PARAMETER_NAMES = ("means", "log_scales", "rotations", "opacity_logits", "sh")
@@ -37,11 +37,6 @@ class GaussianParameters:
     def __post_init__(self) -> None:
         for f in fields(self):
             setattr(self, f.name, np.ascontiguousarray(getattr(self, f.name), dtype=np.float32))
-
-    @classmethod
-    def from_cloud(cls, cloud: GaussianCloud) -> "GaussianParameters":
-        return cls(cloud.means.copy(), np.log(np.maximum(cloud.scales, MIN_SCALE)), cloud.rotations.copy(),
-                   logit(cloud.opacities.astype(np.float64)), cloud.sh.copy())
 
     def __len__(self) -> int:
         return len(self.means)
