@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .lens import IdealCameras, Lens
-from .nerf_synthetic import read_rgba
+from .photos import find_mask, photo_view, read_mask, read_rgba
 from .views import View, check_views_face_scene
 
 # model id: (name, parameter count); COLMAP's numbering.
@@ -346,10 +346,14 @@ def read_model(model: Path) -> tuple[dict[int, ColmapCamera], list[ColmapImage],
 
 
 def load_colmap(folder, images: str | None = None, background=(1.0, 1.0, 1.0),
-                max_views: int | None = None) -> ColmapScene:
+                max_views: int | None = None, resolution: int = 1) -> ColmapScene:
     """The views (sorted by image name, undistorted onto ideal pinhole cameras) and the points of the COLMAP
     model in `folder` (sparse/0/, sparse/ or the folder itself); images from folder/`images` (default
-    'images', or the folder itself when it has no images/)."""
+    'images', or the folder itself when it has no images/), masks from folder/masks/ where it has one (COLMAP's
+    names: masks/<image name>.png), each reduced `resolution` times.
+
+    A photo's EXIF orientation is applied, unless the camera's size is the stored pixels' and not the oriented
+    ones' (the reconstruction was then made from the stored pixels)."""
     folder = Path(folder)
     model = colmap_model_folder(folder)
     if model is None:
@@ -363,6 +367,7 @@ def load_colmap(folder, images: str | None = None, background=(1.0, 1.0, 1.0),
     if not image_folder.is_dir():
         raise ValueError(f"{image_folder}: no such image folder")
     background = np.asarray(background, np.float32).reshape(3)
+    mask_folder = folder / "masks"
     lenses = {camera_id: lens_of(camera, files["cameras"]) for camera_id, camera in cameras.items()}
     ideal = IdealCameras()
     views, records = [], sorted(records, key=lambda r: r.name)[:max_views]
@@ -371,20 +376,26 @@ def load_colmap(folder, images: str | None = None, background=(1.0, 1.0, 1.0),
         path = image_folder / record.name
         if not path.is_file():
             raise ValueError(f"{where}: {path} not found")
-        rgba = read_rgba(path)
+        rgba, has_alpha = read_rgba(path)
         lens = _image_lens(lenses[record.camera_id], rgba.shape[1], rgba.shape[0])
+        oriented = True
+        if lens is None:
+            stored, has_alpha = read_rgba(path, orient=False)
+            lens = _image_lens(lenses[record.camera_id], stored.shape[1], stored.shape[0])
+            if lens is not None:
+                rgba, oriented = stored, False
         camera = cameras[record.camera_id]
         if lens is None:
             raise ValueError(f"{path}: image is {rgba.shape[1]}x{rgba.shape[0]}, its camera (CAMERA_ID "
                              f"{record.camera_id} in {files['cameras'].name}) is {camera.width}x{camera.height} "
                              "(nor that divided by a whole number)")
-        alpha = rgba[..., 3:]
-        image = rgba[..., :3] * alpha + (1 - alpha) * background
+        mask_path = find_mask(mask_folder, record.name) if mask_folder.is_dir() else None
+        mask = None if mask_path is None else read_mask(mask_path, (lens.width, lens.height), oriented)
         try:
-            view_camera, view_image = ideal.view(lens, camera_to_world(record), image)
+            views.append(photo_view(record.name, lens, camera_to_world(record), rgba, has_alpha, mask, background,
+                                    ideal, resolution))
         except ValueError as error:
             raise ValueError(f"{files['cameras']}: CAMERA_ID {record.camera_id} ({camera.model}): {error}") from None
-        views.append(View(record.name, view_camera, np.ascontiguousarray(view_image, np.float32)))
     names = [f"image '{r.name}' (IMAGE_ID {r.image_id})" for r in records]
     check_views_face_scene(views, points, files["images"], names)
     return ColmapScene(views, points, colors.astype(np.float32))

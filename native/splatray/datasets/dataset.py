@@ -2,7 +2,8 @@
 
 Formats, recognised by the files in the folder:
   - NeRF-synthetic: transforms_train.json + transforms_test.json (its own split);
-  - instant-ngp: transforms.json (every `test_every`-th frame held out);
+  - instant-ngp / nerfstudio: transforms.json (every `test_every`-th frame held out; nerfstudio's
+    ply_file_path points);
   - COLMAP: a sparse model (cameras, images, points3D as .txt or .bin) in sparse/0/, sparse/ or the folder
     itself, images in images/ (every `test_every`-th image by name held out).
 """
@@ -15,14 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from .colmap import colmap_model_folder, load_colmap
-from .instant_ngp import load_instant_ngp
+from .instant_ngp import load_instant_ngp, load_points
 from .nerf_synthetic import load_nerf_synthetic
 from .views import TEST_EVERY, View, check_views_face_scene, split_views
 
 
 @dataclass
 class Dataset:
-    """train and test views; points (N,3) float64 and colors (N,3) float32 in 0..1 (image encoding) or None.
+    """train and test views; points (N,3) float64 and colors (N,3) float32 in 0..1 (image encoding) or None
+    (COLMAP's points3D, nerfstudio's ply_file_path).
 
     axes: the world's convention, as the add-on names it: 'BLENDER' (z up; NeRF-synthetic, instant-ngp) or
     'RDF' (COLMAP's own world, usually y down). The trained PLY is in that world.
@@ -61,12 +63,16 @@ def dataset_axes(folder) -> str:
 
 
 def load_dataset(folder, background=(1.0, 1.0, 1.0), test_every: int = TEST_EVERY,
-                 images: str | None = None) -> Dataset:
+                 images: str | None = None, resolution: int = 1) -> Dataset:
     """Loads the dataset at `folder` whatever its format (see the module's doc); `images` overrides COLMAP's
-    image folder (relative to `folder`)."""
+    image folder (relative to `folder`); `resolution` reduces every photo that many times on load (3DGS's `-r`;
+    COLMAP and instant-ngp / nerfstudio)."""
     kind = detect_format(folder)
     folder = Path(folder)
     if kind == "nerf_synthetic":
+        if resolution != 1:
+            raise ValueError(f"{folder}: resolution {resolution}: NeRF-synthetic images are loaded as they are "
+                             "(downscaling is for COLMAP and instant-ngp / nerfstudio datasets)")
         train = load_nerf_synthetic(folder, "train", background)
         check_views_face_scene(train, None, folder / "transforms_train.json")
         test_path = folder / "transforms_test.json"
@@ -74,9 +80,10 @@ def load_dataset(folder, background=(1.0, 1.0, 1.0), test_every: int = TEST_EVER
             return Dataset(kind, train, load_nerf_synthetic(folder, "test", background))
         return Dataset(kind, train, train, test_split="train")
     if kind == "instant_ngp":
-        views = load_instant_ngp(folder, background)
+        views = load_instant_ngp(folder, background, resolution=resolution)
+        points, colors = load_points(folder)
         train, test, split = split_views(views, test_every)
-        return Dataset(kind, train, test, test_split=split)
-    scene = load_colmap(folder, images=images, background=background)
+        return Dataset(kind, train, test, points, colors, test_split=split)
+    scene = load_colmap(folder, images=images, background=background, resolution=resolution)
     train, test, split = split_views(scene.views, test_every)
     return Dataset(kind, train, test, scene.points, scene.colors, axes="RDF", test_split=split)

@@ -14,9 +14,11 @@ import math
 from pathlib import Path
 
 import numpy as np
+import plyfile
 
 from .lens import IdealCameras, Lens
-from .nerf_synthetic import _frame_matrix, _image_path, read_json_object, read_rgba
+from .nerf_synthetic import _frame_matrix, _image_path, read_json_object
+from .photos import photo_view, read_mask, read_rgba
 from .views import View, check_views_face_scene
 
 INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y")
@@ -72,11 +74,44 @@ def lens_of(settings: dict, width: int, height: int, where: str) -> Lens:
                 coefficients)
 
 
-def load_instant_ngp(path, background=(1.0, 1.0, 1.0), max_views: int | None = None) -> list[View]:
-    """The frames of `path` (a transforms.json or the folder holding it), undistorted onto ideal pinholes."""
+def transforms_path(path) -> Path:
     path = Path(path)
-    if path.is_dir():
-        path = path / "transforms.json"
+    return path / "transforms.json" if path.is_dir() else path
+
+
+def load_points(path) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """nerfstudio's `ply_file_path` (a point cloud in the frames' world, e.g. from `ns-process-data`): positions
+    (N,3) float64 and colours (N,3) float32 in 0..1 (0.5 grey without colours), or (None, None) without one."""
+    path = transforms_path(path)
+    name = _read(path).get("ply_file_path")
+    if name is None:
+        return None, None
+    if not isinstance(name, str):
+        raise ValueError(f"{path}: field 'ply_file_path' is {name!r}, not a file name")
+    ply_path = path.parent / name
+    try:
+        vertex = plyfile.PlyData.read(ply_path)["vertex"]
+        points = np.stack([np.asarray(vertex[axis], np.float64) for axis in "xyz"], axis=1)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: ply_file_path '{name}': no such file {ply_path}") from None
+    except (KeyError, ValueError, plyfile.PlyParseError) as error:
+        raise ValueError(f"{ply_path}: not a point cloud with vertex x, y, z ({error})") from None
+    if not np.isfinite(points).all():
+        raise ValueError(f"{ply_path}: vertex positions are not all finite")
+    names = vertex.data.dtype.names
+    if all(c in names for c in ("red", "green", "blue")):
+        colors = np.stack([np.asarray(vertex[c], np.float32) for c in ("red", "green", "blue")], axis=1)
+        colors /= 255.0 if vertex.data.dtype["red"].kind in "ui" else 1.0
+    else:
+        colors = np.full((len(points), 3), 0.5, np.float32)
+    return points, colors
+
+
+def load_instant_ngp(path, background=(1.0, 1.0, 1.0), max_views: int | None = None,
+                     resolution: int = 1) -> list[View]:
+    """The frames of `path` (a transforms.json or the folder holding it), undistorted onto ideal pinholes,
+    each with its mask where the frame names one (nerfstudio's `mask_path`), reduced `resolution` times."""
+    path = transforms_path(path)
     document = _read(path)
     folder = path.parent
     top = {k: v for k, v in document.items() if k in INTRINSICS + DISTORTION + ("is_fisheye",)}
@@ -90,7 +125,7 @@ def load_instant_ngp(path, background=(1.0, 1.0, 1.0), max_views: int | None = N
         # Blender camera axes with unit length (the engine expects a rigid camera; scale carries no meaning).
         matrix[:3, :3] /= np.linalg.norm(matrix[:3, :3], axis=0)
         image_path = _image_path(folder, frame["file_path"], path, index)
-        rgba = read_rgba(image_path)
+        rgba, has_alpha = read_rgba(image_path)
         settings = {**top, **{k: v for k, v in frame.items() if k in INTRINSICS + DISTORTION + ("is_fisheye",)}}
         try:
             lens = lens_of(settings, rgba.shape[1], rgba.shape[0], f"{where} ('{frame['file_path']}')")
@@ -98,12 +133,15 @@ def load_instant_ngp(path, background=(1.0, 1.0, 1.0), max_views: int | None = N
             if str(error).startswith(where):
                 raise
             raise ValueError(f"{where}: {error}") from None
-        alpha = rgba[..., 3:]
-        image = rgba[..., :3] * alpha + (1 - alpha) * background
+        mask = None
+        if frame.get("mask_path") is not None:
+            if not isinstance(frame["mask_path"], str):
+                raise ValueError(f"{where}: 'mask_path' is {frame['mask_path']!r}, not a file name")
+            mask = read_mask(_image_path(folder, frame["mask_path"], path, index), (lens.width, lens.height))
         try:
-            camera, image = ideal.view(lens, matrix, image)
+            views.append(photo_view(Path(frame["file_path"]).name, lens, matrix, rgba, has_alpha, mask, background,
+                                    ideal, resolution))
         except ValueError as error:
             raise ValueError(f"{where}: {error}") from None
-        views.append(View(Path(frame["file_path"]).name, camera, np.ascontiguousarray(image, np.float32)))
     check_views_face_scene(views, None, path, [f"frame {i} ('{v.name}')" for i, v in enumerate(views)])
     return views

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
 from ..camera import Camera
+from .photos import composite, read_rgba
 from .views import View
 
 IMAGE_EXTENSIONS = ("", ".png", ".exr", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -67,24 +66,6 @@ def _image_path(folder: Path, file_path: str, path: Path, index: int) -> Path:
     raise ValueError(f"{path}: frame {index}: image '{file_path}' not found (tried {', '.join(e or 'no extension' for e in IMAGE_EXTENSIONS)})")
 
 
-def read_rgba(path: Path) -> np.ndarray:
-    """(H,W,4) float32 with straight (unassociated) alpha; opaque when the file has no alpha channel."""
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)
-    image = oiio.ImageInput.open(os.fspath(path), config)
-    if image is None:
-        raise ValueError(f"{path}: cannot read image: {oiio.geterror()}")
-    try:
-        pixels = image.read_image(oiio.FLOAT)
-    finally:
-        image.close()
-    if pixels is None or pixels.ndim != 3 or pixels.shape[2] not in (3, 4):
-        raise ValueError(f"{path}: expected an RGB or RGBA image")
-    if pixels.shape[2] == 3:
-        pixels = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,), np.float32)], axis=2)
-    return np.ascontiguousarray(pixels, dtype=np.float32)
-
-
 def load_nerf_synthetic(folder, split: str = "train", background=(1.0, 1.0, 1.0),
                         max_views: int | None = None) -> list[View]:
     """The views of `split`; every image must exist and all must share one size."""
@@ -99,14 +80,12 @@ def load_nerf_synthetic(folder, split: str = "train", background=(1.0, 1.0, 1.0)
             raise ValueError(f"{path}: frame {index}: 'file_path' is missing or not a string")
         matrix = _frame_matrix(frame, path, index)
         image_path = _image_path(folder, frame["file_path"], path, index)
-        rgba = read_rgba(image_path)
+        rgba, has_alpha = read_rgba(image_path)
         if size is None:
             size = rgba.shape[:2]
         elif rgba.shape[:2] != size:
             raise ValueError(f"{image_path}: image is {rgba.shape[1]}x{rgba.shape[0]}, the split's first image "
                              f"is {size[1]}x{size[0]}")
-        alpha = rgba[..., 3:]
-        image = rgba[..., :3] * alpha + (1 - alpha) * background
         camera = Camera(matrix, width=size[1], height=size[0], fov_x_deg=fov_x)
-        views.append(View(Path(frame["file_path"]).name, camera, np.ascontiguousarray(image, np.float32)))
+        views.append(View(Path(frame["file_path"]).name, camera, composite(rgba, background), has_alpha=has_alpha))
     return views

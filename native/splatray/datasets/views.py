@@ -17,6 +17,10 @@ class View:
     name: str
     camera: Camera
     image: np.ndarray  # (H,W,3) float32, composited over the dataset's background
+    mask: np.ndarray | None = None  # (H,W) float32 in 0..1: the pixels trained on (0: ignored), or all
+    # The image had an alpha channel and is composited over the background (as views made in code are); a
+    # photo without one shows its whole, unbounded scene, and the trainer composites nothing under it.
+    has_alpha: bool = True
 
 
 def split_views(views: list[View], test_every: int) -> tuple[list[View], list[View], str]:
@@ -38,8 +42,8 @@ def _camera_space(view: View, points: np.ndarray) -> np.ndarray:
     return (points - m[:3, 3]) @ rotation
 
 
-def _in_view(view: View, local: np.ndarray) -> np.ndarray:
-    """Which camera-space points (in front) project inside the view's image."""
+def _image_plane(view: View, local: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera-space points on the image plane at distance 1, centred on the image (x right, y up), and depth."""
     camera = view.camera
     half_x, half_y = camera.image_plane_half_extent()
     scale = 2 * max(half_x, half_y)
@@ -47,7 +51,30 @@ def _in_view(view: View, local: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         px = local[:, 0] / depth - camera.shift_x * scale
         py = local[:, 1] / depth - camera.shift_y * scale
+    return px, py, depth
+
+
+def _in_view(view: View, local: np.ndarray) -> np.ndarray:
+    """Which camera-space points (in front) project inside the view's image."""
+    half_x, half_y = view.camera.image_plane_half_extent()
+    px, py, depth = _image_plane(view, local)
     return (depth > 0) & (np.abs(px) <= half_x) & (np.abs(py) <= half_y)
+
+
+def in_view(view: View, points: np.ndarray) -> np.ndarray:
+    """Which world-space points are in front of the view's camera and project inside its image."""
+    return _in_view(view, _camera_space(view, points))
+
+
+def pixel_coordinates(view: View, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where world-space points project in the view's image (continuous pixel coordinates, the top-left corner
+    at 0, 0) and which of them are in front of the camera and inside the image."""
+    local = _camera_space(view, points)
+    half_x, half_y = view.camera.image_plane_half_extent()
+    px, py, _ = _image_plane(view, local)
+    u = (px / half_x + 1) / 2 * view.camera.width
+    v = (1 - py / half_y) / 2 * view.camera.height
+    return u, v, _in_view(view, local)
 
 
 def check_views_face_scene(views: list[View], points: np.ndarray | None, source, names=None) -> None:
