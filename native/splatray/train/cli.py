@@ -47,7 +47,8 @@ def add_train_parser(subparsers) -> None:
     p.add_argument("--budget", type=int, default=defaults.budget, help="most Gaussians densification may reach")
     p.add_argument("--sh-degree", type=int, default=defaults.sh_degree)
     p.add_argument("--background", type=float, nargs=3, default=defaults.background, metavar=("R", "G", "B"),
-                   help="colour the RGBA images are composited over (default white)")
+                   help="colour the RGBA images are composited over (default white); photos without alpha "
+                        "are not composited")
     p.add_argument("--patch", type=int, default=defaults.patch_size, help="patch size in pixels (0: whole views)")
     p.add_argument("--seed", type=int, default=defaults.seed)
     p.add_argument("--lr-scale", type=float, default=1.0, help="multiplies every learning rate")
@@ -55,7 +56,10 @@ def add_train_parser(subparsers) -> None:
     p.add_argument("--test-every", type=int, default=TEST_EVERY,
                    help="instant-ngp and COLMAP: hold out every Nth view for eval.json (0: none; the training "
                         "views are scored then, as they are for datasets with fewer than N views)")
-    p.add_argument("--images", help="COLMAP: the image folder, relative to DATA (default images/)")
+    p.add_argument("--images", help="COLMAP: the image folder, relative to DATA (default images/; images_2/, "
+                                    "images_4/ ... of the camera's size divided by a whole number work too)")
+    p.add_argument("--resolution", type=int, default=1, metavar="N",
+                   help="reduce every photo N times on load (3DGS's -r; COLMAP and instant-ngp / nerfstudio)")
     p.add_argument("--threads", type=int, default=0, help="0: all cores")
     p.add_argument("--progress", choices=("bar", "json", "none"), default="bar",
                    help="a progress bar on stderr, JSON lines on stdout, or nothing")
@@ -117,7 +121,8 @@ def run_train(args) -> int:
             raise ValueError(f"{checkpoint}: no checkpoint to resume from")
         config = _config(args)
         emit("stage", stage="loading", data=str(args.data))
-        dataset = load_dataset(args.data, config.background, test_every=args.test_every, images=args.images)
+        dataset = load_dataset(args.data, config.background, test_every=args.test_every, images=args.images,
+                               resolution=args.resolution)
         out.mkdir(parents=True, exist_ok=True)
         if args.resume:
             trainer = Trainer.resume(checkpoint, dataset.train)
@@ -162,7 +167,10 @@ def run_train(args) -> int:
         save(trainer.parameters.to_cloud(source=str(out / PLY)), out / PLY)
         emit("stage", stage="evaluating", views=len(dataset.test))
         scores = trainer.evaluate(dataset.test)
-        scores.update(format=dataset.format, axes=dataset.axes, test_split=dataset.test_split)
+        scores.update(format=dataset.format, axes=dataset.axes, test_split=dataset.test_split,
+                      test_every=args.test_every if dataset.format != "nerf_synthetic" else None,
+                      test_views=[view.name for view in dataset.test], resolution=args.resolution,
+                      background=None if trainer.unbounded else list(trainer.config.background))
         write_atomically(out / "eval.json",
                          lambda stream: stream.write((json.dumps(scores, indent=2) + "\n").encode()))
     emit("done", ply=str(out / PLY), axes=dataset.axes, **{k: scores[k] for k in (

@@ -93,12 +93,26 @@ class DensityChange:
     pruned: int
 
 
+def apparent_scales(parameters: GaussianParameters, centre: np.ndarray, extent: float) -> np.ndarray:
+    """Each Gaussian's largest scale as the size thresholds see it: as it is within `extent` of `centre`, and
+    shrunk by extent / distance beyond (the scale of a contracted scene, as mip-NeRF 360's contraction maps the
+    far field; a Gaussian's size there matters by the angle it spans). A bounded scene is unaffected; a far
+    background is neither split for being large nor pruned as oversized."""
+    distance = np.linalg.norm(parameters.means.astype(np.float64) - centre, axis=1)
+    return parameters.scales().max(1) * (extent / np.maximum(distance, extent))
+
+
 def densify_and_prune(parameters: GaussianParameters, statistics: DensityStatistics, config: DensityConfig,
-                      extent: float, rng: np.random.Generator) -> DensityChange:
+                      centre: np.ndarray, extent: float, visible: np.ndarray,
+                      rng: np.random.Generator) -> DensityChange:
     """Clones small Gaussians and splits large ones whose statistic exceeds the threshold, within the budget
-    (the strongest first), then prunes transparent, oversized and never-seen Gaussians (split parents too)."""
+    (the strongest first), then prunes transparent, oversized (apparent_scales) and invisible Gaussians (in no
+    training view's field of view; `visible` says which are), and split parents.
+
+    A Gaussian no training patch happened to cover is kept: on a large photo a 64-pixel patch covers a small
+    share of it, and pruning what recent patches missed emptied real captures (a cloud of 7,188 fell to 623)."""
     n = len(parameters)
-    max_scale = parameters.scales().max(1)
+    max_scale = apparent_scales(parameters, centre, extent)
     strength = statistics.mean_gradient()
     eligible = np.flatnonzero(strength >= config.gradient_threshold)
     # Cloning adds one Gaussian, splitting adds one net (two children replace the parent).
@@ -109,7 +123,7 @@ def densify_and_prune(parameters: GaussianParameters, statistics: DensityStatist
     clone, split = candidates & small, candidates & ~small
 
     prune = ((parameters.opacities() < config.prune_opacity) | (max_scale > config.prune_max_scale * extent)
-             | (statistics.views_seen == 0))
+             | ~visible)
     remove = prune | split
     added = parameters.subset(np.flatnonzero(clone)).concatenated(_split_children(parameters.subset(split), rng))
     return DensityChange(kept=np.flatnonzero(~remove), added=added, cloned=int(clone.sum()),

@@ -16,6 +16,7 @@ from .. import _core
 from ..camera import Camera
 from ..cloud import SH_C0, morton_order
 from ..datasets import View
+from ..datasets.views import in_view, pixel_coordinates
 from ..io.files import write_atomically
 from ..metrics import psnr
 from ..render import RenderSettings
@@ -51,6 +52,10 @@ class TrainConfig:
     background: tuple[float, float, float] = (1.0, 1.0, 1.0)
     initial_count: int = 5000
     initial_box: float = 0.33           # half size of the initial cube, as a fraction of the camera distance
+    # Photos without alpha show an unbounded scene: a shell of this many Gaussians, at this many times the
+    # distance of the farthest points (or the cameras) from the cameras' centre, stands for what is far away.
+    background_count: int = 2000
+    background_distance: float = 2.0
     sh_degree: int = 3
     sh_degree_interval: int = 1000      # one more SH band every this many iterations
     # Learning rates; the means' decays exponentially from initial to final, both times the scene extent.
@@ -75,7 +80,7 @@ class TrainConfig:
     opacity_reset_interval: int = 3000
     opacity_reset_value: float = 0.01
     opacity_reset_recovery: int = 1000  # a reset fires only with at least this many iterations left to recover
-    budget: int = 100_000
+    budget: int = 60_000               # most Gaussians (lego_200 needs no more: docs/training.md)
     checkpoint_interval: int = 500
     threads: int = 0
     render: dict = field(default_factory=dict)  # RenderSettings overrides (k, alpha_min, ...)
@@ -90,6 +95,8 @@ class TrainConfig:
             raise ValueError(f"train: method '{self.method}' is not one of {DIFFERENTIABLE_METHODS}")
         if self.iterations < 1 or self.budget < 1 or self.initial_count < 1:
             raise ValueError("train: iterations, budget and initial_count must be at least 1")
+        if self.background_count < 0 or not self.background_distance > 1:
+            raise ValueError("train: background_count must be >= 0 and background_distance > 1")
         for name in ("volume_step_pixels", "volume_step_pixels_final"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"train: {name} {getattr(self, name)} must be positive")
@@ -153,18 +160,92 @@ def scene_frame(views: list[View]) -> tuple[np.ndarray, float]:
     return centre, distance
 
 
-def initial_parameters(centre: np.ndarray, distance: float, config: TrainConfig,
-                       rng: np.random.Generator) -> GaussianParameters:
-    """Random Gaussians in a cube around what the cameras look at (NeRF-synthetic has no point cloud)."""
-    half = config.initial_box * distance
-    n = config.initial_count
-    spacing = 2 * half / n ** (1 / 3)
-    sh = np.zeros((n, (config.sh_degree + 1) ** 2, 3), np.float32)
-    sh[:, 0] = (rng.uniform(0, 1, (n, 3)) - 0.5) / SH_C0
-    return GaussianParameters(means=centre + rng.uniform(-half, half, (n, 3)),
-                              log_scales=np.full((n, 3), math.log(0.5 * spacing)),
+def camera_sphere(views: list[View]) -> tuple[np.ndarray, float]:
+    """3DGS's scene extent: the cameras' centroid and 1.1 times the largest camera distance from it (the median
+    distance to what the cameras look at when they all stand at one point). Density control's thresholds are
+    relative to it, so that an object and a room train with the same defaults."""
+    origins = np.array([v.camera.position for v in views])
+    centroid = origins.mean(0)
+    radius = 1.1 * float(np.max(np.linalg.norm(origins - centroid, axis=1)))
+    if not radius > 1e-9 * max(1.0, float(np.abs(centroid).max())):
+        radius = scene_frame(views)[1]
+    return centroid, radius
+
+
+def seen_by(views: list[View], points: np.ndarray) -> np.ndarray:
+    """How many of the views see each point (in front of the camera and inside the image)."""
+    return sum(in_view(view, points).astype(np.int64) for view in views)
+
+
+def isotropic_parameters(means: np.ndarray, radii: np.ndarray, colors: np.ndarray, sh_degree: int) -> GaussianParameters:
+    """Isotropic Gaussians of the given radii and colours (0..1, band 0 only), opacity 0.1 (3DGS's start)."""
+    n = len(means)
+    sh = np.zeros((n, (sh_degree + 1) ** 2, 3), np.float32)
+    sh[:, 0] = (np.clip(colors, 0, 1) - 0.5) / SH_C0
+    return GaussianParameters(means=means, log_scales=np.repeat(np.log(radii)[:, None], 3, axis=1),
                               rotations=np.tile([1.0, 0, 0, 0], (n, 1)),
                               opacity_logits=np.full(n, logit(np.float64(0.1))), sh=sh)
+
+
+def initial_parameters(views: list[View], config: TrainConfig, rng: np.random.Generator) -> GaussianParameters:
+    """Random Gaussians where the cameras look, for a dataset without points (NeRF-synthetic, instant-ngp): in a
+    cube around the point nearest every camera's optical axis, a third of the camera distance across each way,
+    and only where at least two views (one, with a single view) see them."""
+    centre, distance = scene_frame(views)
+    half = config.initial_box * distance
+    n = config.initial_count
+    needed = min(2, len(views))
+    means = np.empty((0, 3))
+    for _ in range(64):  # rejection sampling; the cube is mostly inside the frustums, so this ends in a few rounds
+        candidates = centre + rng.uniform(-half, half, (2 * n, 3))
+        means = np.concatenate([means, candidates[seen_by(views, candidates) >= needed]])[:n]
+        if len(means) == n:
+            break
+    if not len(means):
+        raise ValueError("train: no point of the initial cube is seen by the cameras (are the poses right?)")
+    spacing = 2 * half / n ** (1 / 3)
+    return isotropic_parameters(means, np.full(len(means), 0.5 * spacing), rng.uniform(0, 1, (len(means), 3)),
+                                config.sh_degree)
+
+
+def fibonacci_directions(count: int) -> np.ndarray:
+    """`count` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = np.arange(count) + 0.5
+    z = 1 - 2 * i / count
+    azimuth = math.pi * (1 + math.sqrt(5)) * i
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(azimuth), r * np.sin(azimuth), z], axis=1)
+
+
+def background_parameters(views: list[View], points: np.ndarray | None, config: TrainConfig) -> GaussianParameters:
+    """The background of an unbounded scene: Gaussians on a sphere around the cameras' centre, beyond the scene
+    (background_distance times the farthest points' or cameras' distance), in the directions the training views
+    see, each the colour the views see there and as large as the lattice's spacing."""
+    centroid, _ = camera_sphere(views)
+    origins = np.array([v.camera.position for v in views])
+    reach = float(np.max(np.linalg.norm(origins - centroid, axis=1)))
+    if points is not None and len(points):
+        reach = max(reach, float(np.percentile(np.linalg.norm(points - centroid, axis=1), 99)))
+    else:
+        reach = max(reach, scene_frame(views)[1])
+    radius = config.background_distance * reach
+    # The share of the sphere the views see, from a fine lattice, sizes the lattice that puts background_count
+    # Gaussians on it.
+    probe = centroid + radius * fibonacci_directions(20_000)
+    share = max(float(np.mean(seen_by(views, probe) > 0)), 1e-4)
+    total = max(1, int(round(config.background_count / share)))
+    means = centroid + radius * fibonacci_directions(total)
+    colour_sum, seen = np.zeros((total, 3)), np.zeros(total)
+    for view in views:
+        u, v, visible = pixel_coordinates(view, means)
+        rows = np.clip(v[visible].astype(np.int64), 0, view.camera.height - 1)
+        columns = np.clip(u[visible].astype(np.int64), 0, view.camera.width - 1)
+        colour_sum[visible] += view.image[rows, columns]
+        seen[visible] += 1
+    keep = seen > 0
+    spacing = radius * math.sqrt(4 * math.pi / total)
+    return isotropic_parameters(means[keep], np.full(int(keep.sum()), spacing),
+                                (colour_sum[keep] / seen[keep, None]).astype(np.float32), config.sh_degree)
 
 
 def point_parameters(points: np.ndarray, colors: np.ndarray | None, config: TrainConfig,
@@ -176,18 +257,12 @@ def point_parameters(points: np.ndarray, colors: np.ndarray | None, config: Trai
     if len(points) > config.budget:
         keep = np.sort(rng.choice(len(points), config.budget, replace=False))
         points, colors = points[keep], colors[keep]
-    n = len(points)
     distances = neighbour_distances(points)
     finite = np.isfinite(distances)
     squared = np.where(finite, distances ** 2, 0).sum(1) / np.maximum(finite.sum(1), 1)
     fallback = float(np.median(squared[finite.any(1)])) if finite.any() else 1e-4
     squared = np.where(finite.any(1), squared, fallback)
-    radius = np.sqrt(np.maximum(squared, 1e-14))
-    sh = np.zeros((n, (config.sh_degree + 1) ** 2, 3), np.float32)
-    sh[:, 0] = (np.clip(colors, 0, 1) - 0.5) / SH_C0
-    return GaussianParameters(means=points, log_scales=np.repeat(np.log(radius)[:, None], 3, axis=1),
-                              rotations=np.tile([1.0, 0, 0, 0], (n, 1)),
-                              opacity_logits=np.full(n, logit(np.float64(0.1))), sh=sh)
+    return isotropic_parameters(points, np.sqrt(np.maximum(squared, 1e-14)), colors, config.sh_degree)
 
 
 class Trainer:
@@ -199,16 +274,23 @@ class Trainer:
         if not views:
             raise ValueError("train: no training views")
         self.views, self.config = views, config
-        self.background = np.asarray(config.background, np.float32)
         self.base_settings = config.render_settings()
         self.focal_length_pixels = float(np.median([focal_length_pixels(v.camera) for v in views]))
         self.rng = np.random.default_rng(config.seed)
-        centre, distance = scene_frame(views)
+        # Photos with alpha are composited over the background; photos without show their whole scene, and the
+        # model must then explain every pixel (its remaining transmittance shows black).
+        self.unbounded = not any(v.has_alpha for v in views)
+        if not self.unbounded:
+            self.background = np.asarray(config.background, np.float32)
+        else:
+            self.background = np.zeros(3, np.float32)
         if points is not None and len(points):
             self.parameters = point_parameters(points, colors, config, self.rng)
         else:
-            self.parameters = initial_parameters(centre, distance, config, self.rng)
-        self.extent = 1.1 * float(np.max(np.linalg.norm([v.camera.position - centre for v in views], axis=1)))
+            self.parameters = initial_parameters(views, config, self.rng)
+        if self.unbounded and config.background_count:
+            self.parameters = self.parameters.concatenated(background_parameters(views, points, config))
+        self.centre, self.extent = camera_sphere(views)
         self.adam = Adam(self.parameters)
         self.statistics = DensityStatistics(len(self.parameters))
         self.iteration = 0
@@ -256,21 +338,28 @@ class Trainer:
         """The current model's image of a view, over the background."""
         return self.composite(DifferentiableRender(self.active_parameters(), self.settings).forward(view.camera))
 
-    def sample(self) -> tuple[Camera, np.ndarray]:
-        """A random view, or a random patch of one: its camera and target image."""
+    def sample(self) -> tuple[Camera, np.ndarray, np.ndarray | None]:
+        """A random view, or a random patch of one: its camera, target image and mask (None: every pixel)."""
         view = self.views[int(self.rng.integers(len(self.views)))]
         if self.config.patch_size <= 0:
-            return view.camera, view.image
+            return view.camera, view.image, view.mask
         camera, window = random_patch(view.camera, self.config.patch_size, self.rng)
-        return camera, view.image[window]
+        return camera, view.image[window], None if view.mask is None else view.mask[window]
 
-    def gradients(self, camera: Camera, target: np.ndarray) -> tuple[float, np.ndarray, Gradients]:
-        """Loss, rendered image and gradients (SH padded to the stored degree) for one camera."""
+    def gradients(self, camera: Camera, target: np.ndarray,
+                  mask: np.ndarray | None = None) -> tuple[float, np.ndarray, Gradients]:
+        """Loss, rendered image and gradients (SH padded to the stored degree) for one camera. A mask blends the
+        target in where it is 0, so the pixels it leaves out neither add to the loss nor pass a gradient."""
         active = self.active_parameters()
         render = DifferentiableRender(active, self.settings)
         rgba = render.forward(camera)
         image = self.composite(rgba)
-        loss, d_image = photometric(image, target, self.config.ssim_weight)
+        if mask is None:
+            loss, d_image = photometric(image, target, self.config.ssim_weight)
+        else:
+            weight = mask[..., None]
+            loss, d_image = photometric(image * weight + target * (1 - weight), target, self.config.ssim_weight)
+            d_image = d_image * weight
         # image = C + (1 − A)·background
         d_rgba = np.concatenate([d_image, -(d_image * self.background).sum(-1, keepdims=True)], axis=-1)
         grads = render.backward(camera, rgba, d_rgba)
@@ -284,8 +373,8 @@ class Trainer:
     def step(self) -> StepReport:
         """One patch of one view: loss, gradients, an Adam step, density statistics and control."""
         c = self.config
-        camera, target = self.sample()
-        loss, image, grads = self.gradients(camera, target)
+        camera, target, mask = self.sample()
+        loss, image, grads = self.gradients(camera, target, mask)
         if not math.isfinite(loss) or not all(np.isfinite(a).all() for a in grads.arrays().values()):
             raise TrainingDiverged(f"train: non-finite loss or gradients at iteration {self.iteration}")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is caught just below, by value
@@ -315,7 +404,9 @@ class Trainer:
     def control_density(self) -> None:
         c, i = self.config, self.iteration
         if i % c.densify_interval == 0 and c.densify_from <= i and self.densifying():
-            change = densify_and_prune(self.parameters, self.statistics, c.density(), self.extent, self.rng)
+            visible = seen_by(self.views, self.parameters.means.astype(np.float64)) > 0
+            change = densify_and_prune(self.parameters, self.statistics, c.density(), self.centre, self.extent,
+                                       visible, self.rng)
             self.parameters = self.parameters.subset(change.kept).concatenated(change.added)
             self.adam.select(change.kept)
             self.adam.extend(len(change.added))
