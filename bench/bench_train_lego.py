@@ -6,7 +6,7 @@ Gaussians and scores it at the same times: Mitsuba 3's differentiable `ellipsoid
 `volprim_rf_basic`, optimised by Mitsuba's own Adam (bench/peers/mitsuba_train.py). Writes
 bench_train_lego.{json,md,png} (into docs/ unless --out says otherwise): held-out PSNR / SSIM, Gaussian count,
 wall time, and charts of PSNR against training time and against Gaussian count, both trainers on each. The
-issue's floor: >= 28 dB within 20 minutes with at most 100,000 Gaussians, and ahead of the peer.
+issues' floor: >= 32.5 dB within 20 minutes with at most 60,000 Gaussians (issue 22), and ahead of the peer.
 `--method volume` trains (and scores) splatray through the volume method instead, into
 bench_train_lego_volume.{json,md,png}, and then, in the same run and for the same time, kbuffer from the same
 initial Gaussians as its baseline (issue 6: within 0.5 dB of kbuffer's held-out PSNR). The trained scenes are
@@ -35,15 +35,17 @@ from splatray.metrics import psnr
 from splatray.train.parameters import GaussianParameters
 from splatray.train.trainer import TrainConfig, Trainer
 
-FLOOR_DB, FLOOR_MINUTES, FLOOR_GAUSSIANS = 28.0, 20.0, 100_000
+FLOOR_DB, FLOOR_MINUTES, FLOOR_GAUSSIANS = 32.5, 20.0, 60_000  # issue 22 (issue 5 asked 28 dB, 100,000)
 VOLUME_GAP_DB = 0.5  # issue 6: volume-trained lego within this of kbuffer's held-out PSNR
 COLUMNS = ["train_seconds", "iterations", "gaussians", "psnr", "ssim"]
 PEER_NAME = "Mitsuba 3 (ellipsoids, volprim_rf_basic)"
 
 
-def scored_training(trainer, test_views: list, seconds: float, eval_every: float, label: str) -> list[dict]:
+def scored_training(trainer, test_views: list, seconds: float, eval_every: float, label: str,
+                    report=None) -> list[dict]:
     """Trains for `seconds` of training time, scoring the held-out views before the first step and after every
-    `eval_every` seconds (and at the end). Works for splatray's Trainer and the peer's alike."""
+    `eval_every` seconds (and at the end); `report(step)` after each step. Works for splatray's Trainer and the
+    peer's alike."""
     def score() -> dict:
         result = trainer.evaluate(test_views)
         print(f"{label:9s} {result['train_seconds']:7.0f} s  it {result['iterations']:6d}  "
@@ -54,7 +56,8 @@ def scored_training(trainer, test_views: list, seconds: float, eval_every: float
     curve = [score()]
     next_eval = eval_every
     while not trainer.done():
-        trainer.run(until_seconds=min(next_eval, seconds))  # a pause: the run's schedules span all `seconds`
+        # a pause: the run's schedules span all `seconds`
+        trainer.run(until_seconds=min(next_eval, seconds), **({} if report is None else {"report": report}))
         curve.append(score())
         next_eval += eval_every
     return curve
