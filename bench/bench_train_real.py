@@ -3,22 +3,23 @@ train / 2 held-out views, every 8th image by name) at its shipped resolution, fo
 
 Trains splatray, scoring the held-out views along the way (evaluation time is not training time), and watches
 the Gaussian count at every step (the floor: it never falls below half its peak). The peer, OpenSplat's CPU
-build (bench/peers/opensplat.py; built by hand, see docs/bench_train_real.md), is started first and runs beside
-it for the same wall time on the same training images, both at nice 10, so that both train under the same load;
+build (bench/peers/opensplat.py; built by hand, see docs/training.md), then trains for the same wall time on the
+same training images, both at nice 10, each with the load average before and after it;
 its saved PLYs (every --peer-save-every steps) are scored on the same held-out views by splatray's kbuffer
 renderer, over black like ours. Writes bench_train_real.{json,md,png} (into docs/ unless --out says otherwise):
 held-out PSNR / SSIM, Gaussian count, time, the load average before and after, and a chart of PSNR against time.
 
-Usage: python bench/bench_train_real.py [--minutes 20] [--eval-every 120] [--opensplat PATH] [--out FOLDER]
+Usage: python bench/bench_train_real.py [--minutes 20] [--eval-every 120] [--opensplat PATH [--peer-only]]
+       [--out FOLDER]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -69,12 +70,6 @@ def scored_records(records: list[dict], every: float) -> list[dict]:
     return picked if not records or picked[-1] is records[-1] else picked + [records[-1]]
 
 
-def run_peer(executable: Path, folder: Path, dataset, seconds: float, save_every: int, work: Path,
-             result: dict) -> None:
-    project = opensplat.write_training_model(folder, {v.name for v in dataset.train}, work / "project")
-    result["records"] = opensplat.train(executable, project, work / "out", seconds, save_every, work / "log.txt")
-
-
 def markdown(result: dict) -> str:
     final = result["final"]
     text = (f"# Training on a real capture: lund_door\n\n{result['views']} training and {result['test_views']} "
@@ -85,10 +80,11 @@ def markdown(result: dict) -> str:
             f"{result['count']['lowest_share']:.0%} of the peak (floor: {COUNT_FLOOR:.0%}).\n")
     peer = result.get("peer")
     if peer is not None:
-        text += (f"\n## Peer: {PEER_NAME}\n\nTrained beside splatray for the same wall time on the same 10 "
-                 "training images (a COLMAP binary model of them alone), its PLYs scored by splatray's kbuffer "
-                 "renderer on the same held-out views.\n\n" + format_table(peer["curve"], COLUMNS, markdown=True)
-                 + "\n")
+        text += (f"\n## Peer: {PEER_NAME}\n\nTrained after splatray, for the same wall time (from its start, "
+                 f"loading included) on the same {result['views']} training images (a COLMAP binary model of them "
+                 "alone), at nice 10; its PLYs are scored by splatray's kbuffer renderer on the same held-out views. "
+                 f"Load average before: {peer['load_before']}, after: {peer['load_after']}. Command:\n\n"
+                 f"```\n{peer['command']}\n```\n\n" + format_table(peer["curve"], COLUMNS, markdown=True) + "\n")
     floor = result["floor"]
     text += (f"\nFloors: held-out PSNR {final['psnr']:.2f} dB (>= {FLOOR_DB:g} dB: "
              f"{'met' if floor['psnr'] else 'not met'}); ahead of the peer at equal time: "
@@ -117,45 +113,58 @@ def main() -> int:
     parser.add_argument("--eval-every", type=float, default=120.0, help="seconds of training between scores")
     parser.add_argument("--opensplat", type=Path, help="the OpenSplat executable (no peer without it)")
     parser.add_argument("--peer-save-every", type=int, default=50, help="OpenSplat steps between saved PLYs")
+    parser.add_argument("--peer-only", action="store_true",
+                        help="train only the peer and add it to OUT/bench_train_real.json (needs --opensplat)")
     parser.add_argument("--out", type=Path, default=DOCS)
     args = parser.parse_args()
     folder = data_path(DATASET)
     seconds = 60 * args.minutes
     dataset = load_dataset(folder)
-    load_before = cpu_load()
-    peer_result: dict = {}
-    work = Path(tempfile.mkdtemp(prefix="bench_train_real_"))
-    peer_thread = None
-    if args.opensplat is not None:
-        peer_thread = threading.Thread(target=run_peer, args=(args.opensplat, folder, dataset, seconds,
-                                                              args.peer_save_every, work, peer_result))
-        peer_thread.start()
     os.nice(10)
-    trainer = Trainer(dataset.train, TrainConfig(max_seconds=seconds), dataset.points, dataset.colors)
-    watch = CountWatch(len(trainer.parameters))
-    curve = scored_training(trainer, dataset.test, seconds, args.eval_every, "splatray", report=watch)
-    if peer_thread is not None:
-        peer_thread.join()
-    load_after = cpu_load()
-    result = {"dataset": DATASET, "minutes": args.minutes, "views": len(dataset.train),
-              "test_views": len(dataset.test), "test_names": [v.name for v in dataset.test],
-              "size": f"{dataset.train[0].camera.width}x{dataset.train[0].camera.height}",
-              "load_before": load_before, "load_after": load_after, "machine": machine_info(),
-              "curve": curve, "final": curve[-1], "count": {"peak": watch.peak, "lowest_share": watch.lowest_share}}
+    args.out.mkdir(parents=True, exist_ok=True)
+    record_path = args.out / "bench_train_real.json"
+    if args.peer_only:
+        if args.opensplat is None:
+            parser.error("--peer-only needs --opensplat")
+        result = json.loads(record_path.read_text())
+    else:
+        load_before = cpu_load()
+        trainer = Trainer(dataset.train, TrainConfig(max_seconds=seconds), dataset.points, dataset.colors)
+        watch = CountWatch(len(trainer.parameters))
+        curve = scored_training(trainer, dataset.test, seconds, args.eval_every, "splatray", report=watch)
+        result = {"dataset": DATASET, "minutes": args.minutes, "views": len(dataset.train),
+                  "test_views": len(dataset.test), "test_names": [v.name for v in dataset.test],
+                  "size": f"{dataset.train[0].camera.width}x{dataset.train[0].camera.height}",
+                  "load_before": load_before, "load_after": cpu_load(), "machine": machine_info(),
+                  "curve": curve, "final": curve[-1],
+                  "count": {"peak": watch.peak, "lowest_share": watch.lowest_share}}
+        write_json(record_path, result)  # kept should the peer fail
     peer_final = None
-    if peer_thread is not None:
+    if args.opensplat is not None and not args.opensplat.is_file():
+        print(f"{args.opensplat}: no such executable: the peer is not run (add it later with --peer-only)",
+              file=sys.stderr)
+    elif args.opensplat is not None:
+        # After splatray, on the same images, for the same time, niced the same (its load average beside it).
+        work = Path(tempfile.mkdtemp(prefix="bench_train_real_"))
+        project = opensplat.write_training_model(folder, {v.name for v in dataset.train}, work / "project")
+        peer_load_before = cpu_load()
+        records = opensplat.train(args.opensplat, project, work / "out", seconds, args.peer_save_every,
+                                  work / "log.txt")
+        peer_load_after = cpu_load()
         peer_curve = []
-        for record in scored_records(peer_result.get("records", []), args.eval_every):
+        for record in scored_records(records, args.eval_every):
             scores = score_cloud(sr.load(record["ply"]), dataset.test)
             peer_curve.append({"train_seconds": record["seconds"], "iterations": record["iterations"], **scores})
             print(f"peer      {record['seconds']:7.0f} s  it {record['iterations']:6d}  {scores['gaussians']:6d} "
                   f"Gaussians  PSNR {scores['psnr']:.2f}  SSIM {scores['ssim']:.4f}", file=sys.stderr, flush=True)
         peer_final = peer_curve[-1] if peer_curve else None
-        result["peer"] = {"curve": peer_curve, "final": peer_final, "log": (work / "log.txt").read_text()[-2000:]}
-    result["floor"] = {"psnr": curve[-1]["psnr"] >= FLOOR_DB, "count": watch.lowest_share >= COUNT_FLOOR,
-                       "ahead_of_peer": None if peer_final is None else curve[-1]["psnr"] >= peer_final["psnr"]}
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_json(args.out / "bench_train_real.json", result)
+        result["peer"] = {"curve": peer_curve, "final": peer_final, "load_before": peer_load_before,
+                          "load_after": peer_load_after, "command": (work / "log.txt").read_text().splitlines()[0],
+                          "log_tail": (work / "log.txt").read_text()[-2000:]}
+    final = result["final"]
+    result["floor"] = {"psnr": final["psnr"] >= FLOOR_DB, "count": result["count"]["lowest_share"] >= COUNT_FLOOR,
+                       "ahead_of_peer": None if peer_final is None else final["psnr"] >= peer_final["psnr"]}
+    write_json(record_path, result)
     (args.out / "bench_train_real.md").write_text(markdown(result))
     chart(result, args.out / "bench_train_real.png")
     print(markdown(result))
