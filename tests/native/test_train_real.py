@@ -4,6 +4,7 @@ photos without alpha, the background shell of an unbounded scene, and a Gaussian
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from splatray.datasets.views import pixel_coordinates
 from splatray.train.trainer import TrainConfig, Trainer
 
 LUND_DOOR = Path(__file__).resolve().parent.parent / "data" / "real_capture" / "lund_door"
-FLOOR_DB = 15.0  # held-out PSNR of the short run below; first measured at
+FLOOR_DB = 18.5  # held-out PSNR of the short run below: first measured 19.38 dB (from 12.10 before training)
 
 
 # --- photos -------------------------------------------------------------------------------------------------
@@ -155,3 +156,30 @@ def test_resume_on_lund_door_reproduces_the_uninterrupted_run(tmp_path):
     assert resumed.iteration == uninterrupted.iteration == 70
     for name, value in uninterrupted.parameters.arrays().items():
         np.testing.assert_array_equal(getattr(resumed.parameters, name), value, err_msg=name)
+
+
+def test_density_control_does_not_depend_on_the_scene_scale():
+    """The same views of a scene ten times larger (cameras and all) train the same: density control's thresholds
+    are relative to the cameras' radius and the criterion is per pixel of screen motion, so the same Gaussians are
+    cloned, split and pruned, ten times larger."""
+    from test_train_optimizer import synthetic_config, synthetic_views
+
+    views = synthetic_views()
+    scaled = []
+    for view in views:
+        matrix = view.camera.matrix.copy()
+        matrix[:3, 3] *= 10
+        scaled.append(View(view.name, dataclasses.replace(view.camera, matrix=matrix), view.image))
+    config = synthetic_config(iterations=201, densify_from=100, densify_until=200)
+    small, large = Trainer(views, config), Trainer(scaled, config)
+    assert large.extent == pytest.approx(10 * small.extent)
+    counts = []
+    for trainer in (small, large):
+        trainer.run()
+        counts.append(len(trainer.parameters))
+    assert counts[0] == counts[1] and counts[0] != config.initial_count, counts
+    # Morton order may break its ties differently: each Gaussian is matched to its nearest counterpart. Float
+    # rounding differs between the scales, and 200 Adam steps carry it: measured 0.17% of the extent at most.
+    means, expected = large.parameters.means / 10, small.parameters.means
+    nearest = np.sqrt(((means[:, None] - expected[None]) ** 2).sum(-1)).min(1)
+    assert nearest.max() < 1e-2 * small.extent, nearest.max()
