@@ -4,7 +4,8 @@ train / 2 held-out views, every 8th image by name) at its shipped resolution, fo
 Trains splatray, scoring the held-out views along the way (evaluation time is not training time), and watches
 the Gaussian count at every step (the floor: it never falls below half its peak). The peer, OpenSplat's CPU
 build (bench/peers/opensplat.py; built by hand, see docs/training.md), then trains for the same wall time on the
-same training images, both at nice 10, each with the load average before and after it;
+same training images, both at the bench's priority (run it with `nice -n 10`), each with the load average before
+and after it;
 its saved PLYs (every --peer-save-every steps) are scored on the same held-out views by splatray's kbuffer
 renderer, over black like ours. Writes bench_train_real.{json,md,png} (into docs/ unless --out says otherwise):
 held-out PSNR / SSIM, Gaussian count, time, the load average before and after, and a chart of PSNR against time.
@@ -74,7 +75,7 @@ def markdown(result: dict) -> str:
     final = result["final"]
     text = (f"# Training on a real capture: lund_door\n\n{result['views']} training and {result['test_views']} "
             f"held-out views ({', '.join(result['test_names'])}), {result['size']}, "
-            f"{result['minutes']:g} min of training, nice 10. Load average before: {result['load_before']}, "
+            f"{result['minutes']:g} min of training, nice {result['nice']}. Load average before: {result['load_before']}, "
             f"after: {result['load_after']}.\n\n## splatray\n\n" + format_table(result["curve"], COLUMNS, markdown=True)
             + f"\n\nGaussian count: peak {result['count']['peak']:,}, lowest after it "
             f"{result['count']['lowest_share']:.0%} of the peak (floor: {COUNT_FLOOR:.0%}).\n")
@@ -82,7 +83,7 @@ def markdown(result: dict) -> str:
     if peer is not None:
         text += (f"\n## Peer: {PEER_NAME}\n\nTrained after splatray, for the same wall time (from its start, "
                  f"loading included) on the same {result['views']} training images (a COLMAP binary model of them "
-                 "alone), at nice 10; its PLYs are scored by splatray's kbuffer renderer on the same held-out views. "
+                 f"alone), at the same nice; its PLYs are scored by splatray's kbuffer renderer on the same held-out views. "
                  f"Load average before: {peer['load_before']}, after: {peer['load_after']}. Command:\n\n"
                  f"```\n{peer['command']}\n```\n\n" + format_table(peer["curve"], COLUMNS, markdown=True) + "\n")
     floor = result["floor"]
@@ -120,7 +121,6 @@ def main() -> int:
     folder = data_path(DATASET)
     seconds = 60 * args.minutes
     dataset = load_dataset(folder)
-    os.nice(10)
     args.out.mkdir(parents=True, exist_ok=True)
     record_path = args.out / "bench_train_real.json"
     if args.peer_only:
@@ -132,7 +132,7 @@ def main() -> int:
         trainer = Trainer(dataset.train, TrainConfig(max_seconds=seconds), dataset.points, dataset.colors)
         watch = CountWatch(len(trainer.parameters))
         curve = scored_training(trainer, dataset.test, seconds, args.eval_every, "splatray", report=watch)
-        result = {"dataset": DATASET, "minutes": args.minutes, "views": len(dataset.train),
+        result = {"dataset": DATASET, "minutes": args.minutes, "nice": os.nice(0), "views": len(dataset.train),
                   "test_views": len(dataset.test), "test_names": [v.name for v in dataset.test],
                   "size": f"{dataset.train[0].camera.width}x{dataset.train[0].camera.height}",
                   "load_before": load_before, "load_after": cpu_load(), "machine": machine_info(),

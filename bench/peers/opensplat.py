@@ -3,7 +3,7 @@
 OpenSplat is not installed by the project: it is built by hand (docs/bench_train_real.md gives the commands) and
 its executable passed with --opensplat. This module only drives it: it writes a COLMAP binary model of the
 training images alone (OpenSplat reads .bin models and trains on every image it lists), runs it at a lower
-priority for a fixed wall time, saving its PLY every few steps, and stops it; the saved PLYs (in the input's
+priority (the bench's) for a fixed wall time, saving its PLY every few steps, and stops it; the saved PLYs (in the input's
 world: --keep-crs) are then scored by the bench.
 """
 
@@ -54,11 +54,11 @@ def write_training_model(dataset: Path, train_names: set[str], out: Path) -> Pat
 
 
 def train(executable: Path, project: Path, out: Path, seconds: float, save_every: int, log: Path) -> list[dict]:
-    """Runs OpenSplat on `project` for `seconds` of wall time (niced, on the CPU, full resolution from the first
-    step: --num-downscales 0), then stops it. Returns [{'seconds', 'iterations', 'ply'}] for the PLYs it saved,
+    """Runs OpenSplat on `project` for `seconds` of wall time (on the CPU, at the bench's own priority, full
+    resolution from the first step: --num-downscales 0), then stops it. Returns [{'seconds', 'iterations', 'ply'}] for the PLYs it saved,
     each with the wall time at which it appeared."""
     out.mkdir(parents=True, exist_ok=True)
-    command = ["nice", "-n", "10", os.fspath(executable), os.fspath(project), "-o", os.fspath(out / "splat.ply"),
+    command = [os.fspath(executable), os.fspath(project), "-o", os.fspath(out / "splat.ply"),
                "--cpu", "--keep-crs", "--num-downscales", "0", "-n", "1000000", "-s", str(save_every)]
     saved: dict[Path, float] = {}
     with open(log, "w") as stream:
