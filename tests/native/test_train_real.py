@@ -183,3 +183,18 @@ def test_density_control_does_not_depend_on_the_scene_scale():
     means, expected = large.parameters.means / 10, small.parameters.means
     nearest = np.sqrt(((means[:, None] - expected[None]) ** 2).sum(-1)).min(1)
     assert nearest.max() < 1e-2 * small.extent, nearest.max()
+
+
+def test_a_slow_time_limited_run_still_densifies():
+    """Density control starts at densify_from or at the same share of the time limit, whichever is first, and
+    ends at densify_until or at its share of the time: a run that gets few iterations still densifies."""
+    from test_train_optimizer import synthetic_config, synthetic_views
+
+    trainer = Trainer(synthetic_views(count=4), synthetic_config(iterations=7000, densify_from=300,
+                                                                 densify_until=3500, max_seconds=1200))
+    trainer.iteration, trainer.seconds = 100, 40.0   # before both: 300 iterations, 1200 * 300 / 7000 = 51.4 s
+    assert not trainer.densify_started()
+    trainer.seconds = 60.0
+    assert trainer.densify_started() and trainer.densifying()
+    trainer.seconds = 700.0                           # past half the time
+    assert not trainer.densifying()

@@ -401,9 +401,17 @@ class Trainer:
         in_time = not c.max_seconds or self.seconds <= c.max_seconds * min(1.0, c.densify_until / c.iterations)
         return self.iteration <= c.densify_until and in_time
 
+    def densify_started(self) -> bool:
+        """From iteration densify_from, or in a time-limited run from the same share of its time, whichever comes
+        first: on a slow or busy machine the window by time (above) would otherwise close before densify_from
+        (lund_door on 2 shared cores: 262 iterations in 840 s of a 1,200 s run, and never densified)."""
+        c = self.config
+        by_time = bool(c.max_seconds) and self.seconds >= c.max_seconds * c.densify_from / c.iterations
+        return self.iteration >= c.densify_from or by_time
+
     def control_density(self) -> None:
         c, i = self.config, self.iteration
-        if i % c.densify_interval == 0 and c.densify_from <= i and self.densifying():
+        if i % c.densify_interval == 0 and self.densify_started() and self.densifying():
             visible = seen_by(self.views, self.parameters.means.astype(np.float64)) > 0
             change = densify_and_prune(self.parameters, self.statistics, c.density(), self.centre, self.extent,
                                        visible, self.rng)
