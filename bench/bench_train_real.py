@@ -86,6 +86,10 @@ def markdown(result: dict) -> str:
                  f"alone), at the same nice; its PLYs are scored by splatray's kbuffer renderer on the same held-out views. "
                  f"Load average before: {peer['load_before']}, after: {peer['load_after']}. Command:\n\n"
                  f"```\n{peer['command']}\n```\n\n" + format_table(peer["curve"], COLUMNS, markdown=True) + "\n")
+    if result.get("at_peer_time") is not None:
+        ours, theirs = result["at_peer_time"], peer["final"]
+        text += (f"\nAt the peer's last PLY ({theirs['train_seconds']:.0f} s): splatray {ours['psnr']:.2f} dB (at "
+                 f"{ours['train_seconds']:.0f} s), {PEER_NAME} {theirs['psnr']:.2f} dB.\n")
     floor = result["floor"]
     text += (f"\nFloors: held-out PSNR {final['psnr']:.2f} dB (>= {FLOOR_DB:g} dB: "
              f"{'met' if floor['psnr'] else 'not met'}); ahead of the peer at equal time: "
@@ -162,8 +166,14 @@ def main() -> int:
                           "load_after": peer_load_after, "command": (work / "log.txt").read_text().splitlines()[0],
                           "log_tail": (work / "log.txt").read_text()[-2000:]}
     final = result["final"]
+    ahead = None
+    if peer_final is not None:
+        # At equal time: splatray's last score by the peer's last PLY (the peer may have run for less, --minutes).
+        ours = [c for c in result["curve"] if c["train_seconds"] <= peer_final["train_seconds"] + 1] or result["curve"][:1]
+        result["at_peer_time"] = ours[-1]
+        ahead = ours[-1]["psnr"] >= peer_final["psnr"]
     result["floor"] = {"psnr": final["psnr"] >= FLOOR_DB, "count": result["count"]["lowest_share"] >= COUNT_FLOOR,
-                       "ahead_of_peer": None if peer_final is None else final["psnr"] >= peer_final["psnr"]}
+                       "ahead_of_peer": ahead}
     write_json(record_path, result)
     (args.out / "bench_train_real.md").write_text(markdown(result))
     chart(result, args.out / "bench_train_real.png")

@@ -349,7 +349,8 @@ class Trainer:
     def gradients(self, camera: Camera, target: np.ndarray,
                   mask: np.ndarray | None = None) -> tuple[float, np.ndarray, Gradients]:
         """Loss, rendered image and gradients (SH padded to the stored degree) for one camera. A mask blends the
-        target in where it is 0, so the pixels it leaves out neither add to the loss nor pass a gradient."""
+        target in where it is 0: the render there passes no gradient, and what is hidden counts only in the SSIM
+        windows (11 pixels) that also hold kept pixels."""
         active = self.active_parameters()
         render = DifferentiableRender(active, self.settings)
         rgba = render.forward(camera)
