@@ -41,6 +41,17 @@ def morton_order(points: np.ndarray) -> np.ndarray:
     return order
 
 
+def _finite_rows(values: np.ndarray) -> np.ndarray:
+    """Whether each row of `values` (N, ...) holds only finite values. A row's sum is finite when all its values
+    are; only the rows whose sum is not (a non-finite value, or finite ones that overflow) are checked value by
+    value: one pass and no (N, ...) temporary for a clean cloud."""
+    rows = values.reshape(len(values), -1)
+    finite = np.isfinite(rows.sum(1))
+    suspect = np.flatnonzero(~finite)
+    finite[suspect] = np.isfinite(rows[suspect]).all(1)
+    return finite
+
+
 class DegenerateGaussiansWarning(UserWarning):
     """Some Gaussians were dropped or clamped because their values were unusable."""
 
@@ -113,9 +124,8 @@ class GaussianCloud:
         below MIN_SCALE (zero or negative scales become MIN_SCALE), opacities outside 0..1. Quaternions are
         normalised. Each count is reported in one DegenerateGaussiansWarning naming the source.
         """
-        finite = (np.isfinite(self.means).all(1) & np.isfinite(self.scales).all(1)
-                  & np.isfinite(self.rotations).all(1) & np.isfinite(self.opacities)
-                  & np.isfinite(self.sh).all((1, 2)))
+        finite = (_finite_rows(self.means) & _finite_rows(self.scales) & _finite_rows(self.rotations)
+                  & _finite_rows(self.opacities) & _finite_rows(self.sh))
         qnorm = np.linalg.norm(self.rotations, axis=1)
         zero_quat = finite & ~(qnorm > 1e-12)
         traceable = np.empty(len(self), bool)

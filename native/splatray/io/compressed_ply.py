@@ -21,7 +21,7 @@ import plyfile
 from ..cloud import SH_C0, GaussianCloud, morton_order, sh_coefficient_count
 from .encodings import exp_f32, quaternions_from_smallest_three, smallest_three
 from .files import write_atomically
-from .ply_parsing import columns, element, property_names, sh_from_ply_columns
+from .ply_parsing import columns, element, property_names
 from .errors import SplatFileError
 
 CHUNK_SIZE = 256
@@ -61,11 +61,12 @@ def decode(ply: plyfile.PlyData, source: str) -> GaussianCloud:
     rgb = rgba[:, :3]
     if "min_r" in property_names(chunks):
         rgb = _lerp(columns(chunks, _COLOR_BOUNDS, source, dtype=np.float64)[owner], rgb)
-    rest = _decode_sh(element(ply, "sh", source), n, source) if _has_element(ply, "sh") else np.zeros((n, 0))
+    sh = ((rgb - 0.5) / SH_C0).astype(np.float32)[:, None, :]
+    if _has_element(ply, "sh"):
+        sh = np.concatenate([sh, _decode_sh(element(ply, "sh", source), n, source)], axis=1)
     return GaussianCloud(_lerp(bounds, _unorm_fields(position, _FIELDS_11_10_11)),
                          exp_f32(_lerp(scale_bounds, _unorm_fields(scale, _FIELDS_11_10_11))),
-                         _unpack_rotations(rotation), rgba[:, 3],
-                         sh_from_ply_columns((rgb - 0.5) / SH_C0, rest), source=source)
+                         _unpack_rotations(rotation), rgba[:, 3], sh, source=source)
 
 
 def _has_element(ply: plyfile.PlyData, name: str) -> bool:
@@ -89,7 +90,8 @@ def _unpack_rotations(words: np.ndarray) -> np.ndarray:
 
 
 def _decode_sh(sh_element: plyfile.PlyElement, n: int, source: str) -> np.ndarray:
-    """Channel-major f_rest values (N, M) from the `sh` element's bytes."""
+    """The band 1.. coefficients (N, K-1, 3) from the `sh` element's channel-major bytes (f_rest_0..M-1, as in a
+    3DGS PLY): the bytes are reordered first, so that the table lookup writes the coefficients in place."""
     if sh_element.count != n:
         raise SplatFileError(source, f"element 'sh': {sh_element.count} rows, expected one per vertex ({n})")
     count = len(sh_element.properties)
@@ -98,7 +100,8 @@ def _decode_sh(sh_element: plyfile.PlyElement, n: int, source: str) -> np.ndarra
     codes = np.arange(256)
     unit = np.where(codes == 0, 0.0, np.where(codes == 255, 1.0, (codes + 0.5) / 256))
     values = ((unit - 0.5) * _SH_RANGE).astype(np.float32)
-    return values[columns(sh_element, [f"f_rest_{i}" for i in range(count)], source, dtype=np.uint8)]
+    codes = columns(sh_element, [f"f_rest_{i}" for i in range(count)], source, dtype=np.uint8)
+    return values[codes.reshape(n, 3, count // 3).transpose(0, 2, 1)]
 
 
 def write_compressed_ply(cloud: GaussianCloud, path) -> None:

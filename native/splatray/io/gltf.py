@@ -56,7 +56,7 @@ def read_gltf(path, source: str) -> tuple[GaussianCloud, str]:
     return _Document(document, binary, Path(path).parent, source).gaussians()
 
 
-def _split_glb(data: bytes, source: str) -> tuple[dict, bytes | None]:
+def _split_glb(data: bytes, source: str) -> tuple[dict, memoryview | None]:
     if len(data) < _GLB_HEADER.size + _CHUNK_HEADER.size:
         raise SplatFileError(source, f"GLB header: {len(data)} bytes, too short for a header and a JSON chunk")
     _, version, length = _GLB_HEADER.unpack_from(data)
@@ -72,11 +72,11 @@ def _split_glb(data: bytes, source: str) -> tuple[dict, bytes | None]:
         if start + size > length:
             raise SplatFileError(source, f"GLB chunk {kind!r} at byte {offset}: {size} bytes run past the end "
                                          f"({length} bytes; truncated)")
-        chunks.setdefault(kind, data[start:start + size])
+        chunks.setdefault(kind, memoryview(data)[start:start + size])  # a view: the binary chunk is most of the file
         offset = start + size + (-size % 4)
     if _JSON_CHUNK not in chunks:
         raise SplatFileError(source, "GLB: no JSON chunk")
-    return _parse_json(chunks[_JSON_CHUNK], source, "GLB JSON chunk"), chunks.get(_BIN_CHUNK)
+    return _parse_json(bytes(chunks[_JSON_CHUNK]), source, "GLB JSON chunk"), chunks.get(_BIN_CHUNK)
 
 
 def _parse_json(data: bytes, source: str, what: str) -> dict:
@@ -92,7 +92,7 @@ def _parse_json(data: bytes, source: str, what: str) -> dict:
 class _Document:
     """A parsed glTF document: typed access to its arrays, with errors naming the element."""
 
-    def __init__(self, document: dict, binary: bytes | None, folder: Path, source: str):
+    def __init__(self, document: dict, binary: memoryview | None, folder: Path, source: str):
         self.document, self.binary, self.folder, self.source = document, binary, folder, source
         self.buffers: dict[int, bytes] = {}
 
@@ -216,14 +216,15 @@ class _Document:
         means = self.accessor(attributes["POSITION"], 3, f"{where} attribute 'POSITION'")
         n = len(means)
 
-        def attribute(name: str, width: int) -> np.ndarray:
-            values = self.accessor(attributes[name], width, f"{where} attribute '{name}'")
+        def attribute(name: str, width: int, copy: bool = True) -> np.ndarray:
+            values = self.accessor(attributes[name], width, f"{where} attribute '{name}'", copy)
             if len(values) != n:
                 self.fail(f"{where} attribute '{name}'", f"{len(values)} values, POSITION has {n}")
             return values
 
         xyzw = attribute(PREFIX + "ROTATION", 4)
-        coefficients = [attribute(PREFIX + "SH_DEGREE_0_COEF_0", 3)]
+        # The SH coefficients may stay views of the file's bytes: _interleaved copies them into the cloud's array.
+        coefficients = [attribute(PREFIX + "SH_DEGREE_0_COEF_0", 3, copy=False)]
         for degree in (1, 2, 3):
             names = [f"{PREFIX}SH_DEGREE_{degree}_COEF_{k}" for k in range(2 * degree + 1)]
             present = [name in attributes for name in names]
@@ -232,13 +233,14 @@ class _Document:
             if not all(present):
                 self.fail(where, f"SH degree {degree} is incomplete: attribute "
                                  f"'{names[present.index(False)]}' is missing")
-            coefficients += [attribute(name, 3) for name in names]
+            coefficients += [attribute(name, 3, copy=False) for name in names]
         return GaussianCloud(means, attribute(PREFIX + "SCALE", 3), xyzw[:, [3, 0, 1, 2]],
-                             attribute(PREFIX + "OPACITY", 1)[:, 0], np.stack(coefficients, axis=1),
+                             attribute(PREFIX + "OPACITY", 1)[:, 0], _interleaved(coefficients),
                              source=self.source)
 
-    def accessor(self, index, width: int, where: str) -> np.ndarray:
-        """The accessor's values (count, width) as float32, normalised integers mapped to -1..1 or 0..1."""
+    def accessor(self, index, width: int, where: str, copy: bool = True) -> np.ndarray:
+        """The accessor's values (count, width) as float32, normalised integers mapped to -1..1 or 0..1. With
+        copy=False, float32 values may be a read-only view of the buffer."""
         accessor = self.item("accessors", index, where)
         where = f"{where} (accessor {index})"
         kind = accessor.get("type")
@@ -261,7 +263,7 @@ class _Document:
                                  f"need {end} bytes; the buffer view holds {len(view)}")
             raw = np.ndarray((count, width), dtype, view, offset, (stride, dtype.itemsize)) if count else \
                 np.zeros((0, width), dtype)
-            values = raw.astype(np.float32)
+            values = raw.astype(np.float32, copy=copy or "sparse" in accessor)  # sparse values are written
         else:
             values = np.zeros((count, width), np.float32)
         if "sparse" in accessor:
@@ -334,6 +336,17 @@ class _Document:
                                          "(truncated)")
         self.buffers[index] = data
         return data
+
+
+def _interleaved(coefficients: list[np.ndarray], block: int = 1 << 14) -> np.ndarray:
+    """SH (N, K, 3) float32 from K arrays (N, 3). Filled a block of Gaussians at a time, so that the K strided
+    writes into each block stay in cache (a whole-array np.stack writes all of memory K times)."""
+    n = len(coefficients[0])
+    sh = np.empty((n, len(coefficients), 3), np.float32)
+    for start in range(0, n, block):
+        for k, values in enumerate(coefficients):
+            sh[start:start + block, k] = values[start:start + block]
+    return sh
 
 
 # ------------------------------------------------------------------------------------------------- writing

@@ -37,9 +37,9 @@ def read_ply(path, source: str) -> GaussianCloud:
         return compressed_ply.decode(ply, source)
     vertex = element(ply, "vertex", source)
     rest_names = _f_rest_names(vertex, source)
-    floats = columns(vertex, _vertex_properties(rest_names), source)
-    means, dc, rest, opacity, log_scales, rotations = np.split(
-        floats, np.cumsum([3, 3, len(rest_names), 1, 3]), axis=1)
+    # Each group of columns is read on its own: a strided view of the file where its properties are adjacent.
+    means, dc, rest, opacity, log_scales, rotations = (
+        columns(vertex, names, source) for names in (POSITION, DC, rest_names, (OPACITY,), SCALE, ROTATION))
     return GaussianCloud(means, exp_f32(log_scales), rotations, sigmoid_f32(opacity[:, 0]),
                          sh_from_ply_columns(dc, rest), source=source)
 

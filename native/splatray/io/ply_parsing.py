@@ -112,7 +112,11 @@ def property_names(element: plyfile.PlyElement) -> list[str]:
 
 
 def columns(element: plyfile.PlyElement, names, source: str, dtype=np.float32) -> np.ndarray:
-    """The named scalar properties of `element` as one (N, len(names)) array of `dtype`."""
+    """The named scalar properties of `element` as one (N, len(names)) array of `dtype`.
+
+    Where the properties are adjacent columns of `dtype` in a binary file of one property type (the usual 3DGS
+    PLY), the result is a strided view of the memory-mapped rows, copied by whoever consumes it: one pass over
+    the file instead of one per property."""
     available = {p.name: p for p in element.properties}
     for name in names:
         if name not in available:
@@ -122,12 +126,14 @@ def columns(element: plyfile.PlyElement, names, source: str, dtype=np.float32) -
     data = element.data
     field_types = {data.dtype.fields[name][0] for name in data.dtype.names}
     if len(field_types) == 1 and data.dtype.itemsize == len(data.dtype.names) * next(iter(field_types)).itemsize:
-        # Every property has one type (the usual 3DGS PLY): read the rows as a matrix in one pass over the file
-        # instead of one strided pass per property.
         field = next(iter(field_types))
         matrix = np.ascontiguousarray(data).view(field).reshape(element.count, len(data.dtype.names))
         position = {name: i for i, name in enumerate(data.dtype.names)}
-        return matrix[:, [position[name] for name in names]].astype(dtype, copy=False)
+        indices = [position[name] for name in names]
+        start = indices[0] if indices else 0
+        if field == dtype and indices == list(range(start, start + len(indices))):
+            return matrix[:, start:start + len(indices)]
+        return matrix[:, indices].astype(dtype, copy=False)
     out = np.empty((element.count, len(names)), dtype=dtype)
     for i, name in enumerate(names):
         out[:, i] = data[name]
@@ -135,6 +141,12 @@ def columns(element: plyfile.PlyElement, names, source: str, dtype=np.float32) -
 
 
 def sh_from_ply_columns(dc: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """SH (N,K,3) from f_dc (N,3) and the channel-major f_rest columns (N, 3*(K-1)) of a 3DGS PLY."""
-    rest = rest.reshape(len(dc), 3, rest.shape[1] // 3).transpose(0, 2, 1)
-    return np.concatenate([dc[:, None, :], rest], axis=1)
+    """SH (N,K,3) from f_dc (N,3) and the channel-major f_rest columns (N, 3*(K-1)) of a 3DGS PLY, in one pass
+    over each (both may be strided views of the file). Copied channel by channel: runs of K-1 values, which
+    numpy copies faster than K-1 runs of 3."""
+    n, k = len(dc), 1 + rest.shape[1] // 3
+    sh = np.empty((n, k, 3), np.float32)
+    sh[:, 0, :] = dc
+    for channel in range(3):
+        sh[:, 1:, channel] = rest[:, channel * (k - 1):(channel + 1) * (k - 1)]
+    return sh

@@ -198,7 +198,8 @@ def _decode(meta_json: dict, member, source: str) -> GaussianCloud:
         dc, opacities = meta.floats("sh0", "codebook", length=256)[sh0[:, :3]], sh0[:, 3] / 255.0
 
     rest = _decode_sh_rest(meta, version, picture, image, source) if meta.get("shN", optional=True) else None
-    sh = dc[:, None, :] if rest is None else np.concatenate([dc[:, None, :], rest], axis=1)
+    sh = dc.astype(np.float32)[:, None, :]
+    sh = sh if rest is None else np.concatenate([sh, rest], axis=1)
     return GaussianCloud(means, exp_f32(log_scales), rotations, opacities, sh, source=source)
 
 
@@ -233,7 +234,9 @@ def _decode_sh_rest(meta: _Meta, version: int, picture, image, source: str) -> n
         raise SplatFileError(source, f"shN labels: label {labels.max()} is past the palette of {palette_size} "
                                      f"entries in '{name}'")
     entries = pixels[:, :PALETTE_ROW * entry_width, :3].reshape(-1, entry_width, 3)[:, :coefficients]
-    return values[entries[labels]]
+    # The palette is decoded first (float32: what the cloud keeps), then gathered: one small table per entry
+    # rather than a float64 lookup per Gaussian.
+    return values.astype(np.float32)[entries][labels]
 
 
 def _lerp(low: np.ndarray, high: np.ndarray, t: np.ndarray) -> np.ndarray:

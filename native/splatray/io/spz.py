@@ -90,15 +90,23 @@ def decode_spz(data: bytes, source: str) -> GaussianCloud:
     else:
         raise SplatFileError(source, f"wrong magic bytes {data[:4].hex()}: an SPZ file is a gzip stream (1f8b) "
                          "or starts with 'NGSP'")
-    return turn_rub_rdf(_unpack(header, attributes, source))
+    return _unpack(header, attributes, source)
 
 
 def turn_rub_rdf(cloud: GaussianCloud) -> GaussianCloud:
-    """The cloud turned 180 degrees about x, RUB <-> RDF (its own inverse), exactly: signs flip, nothing rounds.
-    A Gaussian's rotation R becomes T R (T the turn), which as a quaternion is (0, 1, 0, 0) q."""
-    w, x, y, z = cloud.rotations.T
-    return GaussianCloud(cloud.means * np.float32([1, -1, -1]), cloud.scales, np.stack([-x, w, -z, y], axis=1),
-                         cloud.opacities, cloud.sh * _TURN_SH_SIGNS[:cloud.sh.shape[1], None], source=cloud.source)
+    """The cloud turned 180 degrees about x, RUB <-> RDF (its own inverse), exactly: signs flip, nothing rounds."""
+    return GaussianCloud(cloud.means * _TURN_AXES, cloud.scales, _turn_rotations(cloud.rotations), cloud.opacities,
+                         cloud.sh * _TURN_SH_SIGNS[:cloud.sh.shape[1], None], source=cloud.source)
+
+
+_TURN_AXES = np.float32([1, -1, -1])
+
+
+def _turn_rotations(rotations: np.ndarray) -> np.ndarray:
+    """Quaternions (w,x,y,z) under the turn: a Gaussian's rotation R becomes T R (T the turn), which as a
+    quaternion is (0, 1, 0, 0) q."""
+    w, x, y, z = rotations.T
+    return np.stack([-x, w, -z, y], axis=1)
 
 
 def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
@@ -131,7 +139,7 @@ def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
     return header, attributes
 
 
-def _read_ngsp(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
+def _read_ngsp(data: bytes, source: str) -> tuple[_Header, dict[str, bytes | bytearray]]:
     if len(data) < _NGSP_HEADER.size:
         raise SplatFileError(source, f"header: the file holds {len(data)} bytes, the header needs "
                          f"{_NGSP_HEADER.size} (truncated)")
@@ -174,7 +182,7 @@ def _checked_header(magic, version, versions, count, sh_degree, fractional_bits,
     return _Header(version, count, sh_degree, fractional_bits)
 
 
-def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytes:
+def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytearray:
     # A stream reader's output grows with what the data really holds, so a lying size allocates nothing.
     try:
         out = bytearray()
@@ -188,25 +196,29 @@ def _unzstd(chunk: bytes, size: int, source: str, where: str) -> bytes:
         raise SplatFileError(source, f"{where}: zstd data is truncated or corrupt ({error})") from None
     if len(out) != size:
         raise SplatFileError(source, f"{where}: decompresses to {len(out)} bytes, expected {size}")
-    return bytes(out)
+    return out
 
 
 def _unpack(header: _Header, attributes: dict[str, bytes], source: str) -> GaussianCloud:
-    """The decoded attributes, still in the file's RUB axes. Each byte attribute decodes through a 256-entry
-    table (computed in float64, rounded once to float32)."""
+    """The decoded attributes, turned from the file's RUB axes to RDF as they are decoded (turn_rub_rdf's sign
+    flips, exact at any precision, so no second pass). Each byte attribute decodes through a 256-entry table
+    (computed in float64, rounded once to float32), but for SH bands 1.., +-(code - 128) / 128, which float32
+    computes exactly and faster than a lookup."""
     n = header.count
     codes = np.arange(256)
     dc = ((codes / 255.0 - 0.5) / COLOR_SCALE).astype(np.float32)
-    sh = ((codes - 128.0) / 128.0).astype(np.float32)
-    colors = np.frombuffer(attributes["colors"], np.uint8).reshape(n, 1, 3)
-    rest = np.frombuffer(attributes["sh"], np.uint8).reshape(n, sh_coefficient_count(header.sh_degree) - 1, 3)
+    sh = np.empty((n, sh_coefficient_count(header.sh_degree), 3), np.float32)
+    sh[:, 0, :] = dc[np.frombuffer(attributes["colors"], np.uint8).reshape(n, 3)]
+    rest = sh[:, 1:, :]
+    rest[...] = np.frombuffer(attributes["sh"], np.uint8).reshape(rest.shape)
+    rest -= 128.0
+    rest *= _TURN_SH_SIGNS[1:sh.shape[1], None] / 128.0  # band 0 keeps its sign
     return GaussianCloud(
-        _fixed_point_positions(attributes["positions"], n, header.fractional_bits),
+        _fixed_point_positions(attributes["positions"], n, header.fractional_bits) * _TURN_AXES,
         exp_f32(codes / 16.0 - 10.0)[np.frombuffer(attributes["scales"], np.uint8).reshape(n, 3)],
-        _rotations(attributes["rotations"], n, header.version),
+        _turn_rotations(_rotations(attributes["rotations"], n, header.version)),
         (codes / 255.0).astype(np.float32)[np.frombuffer(attributes["alphas"], np.uint8)],
-        np.concatenate([dc[colors], sh[rest]], axis=1),
-        source=source)
+        sh, source=source)
 
 
 def _fixed_point_positions(raw: bytes, n: int, fractional_bits: int) -> np.ndarray:
