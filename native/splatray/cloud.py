@@ -45,7 +45,7 @@ def _finite_rows(values: np.ndarray) -> np.ndarray:
     """Whether each row of `values` (N, ...) holds only finite values. A row's sum is finite when all its values
     are; only the rows whose sum is not (a non-finite value, or finite ones that overflow) are checked value by
     value: one pass and no (N, ...) temporary for a clean cloud."""
-    rows = values.reshape(len(values), -1)
+    rows = values.reshape(len(values), math.prod(values.shape[1:]))
     finite = np.isfinite(rows.sum(1))
     suspect = np.flatnonzero(~finite)
     finite[suspect] = np.isfinite(rows[suspect]).all(1)
