@@ -297,7 +297,7 @@ def display_node_group():
     links.new(source.outputs["Ratio"], chosen.inputs["Probability"])
     place = nodes.new("GeometryNodeInstanceOnPoints")
     links.new(source.outputs["Geometry"], place.inputs["Points"])
-    links.new(chosen.outputs[3], place.inputs["Selection"])
+    links.new(chosen.outputs[-1], place.inputs["Selection"])  # the boolean: 4th of 4 outputs to 5.2, 5.3 has 1
     links.new(tetrahedron.outputs["Mesh"], place.inputs["Instance"])
     links.new(named(ATTR_ROTATION, "QUATERNION"), place.inputs["Rotation"])
     links.new(scale.outputs["Vector"], place.inputs["Scale"])
