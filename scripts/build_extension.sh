@@ -1,25 +1,29 @@
 #!/usr/bin/env bash
-# Builds the Blender extension zip: dist/splatray-<version>.zip (see docs/blender.md).
+# Builds the Blender extension zip: dist/splatray-<version>.zip (see docs/blender.md), one zip for every Python
+# given (Blender 4.2 to 5.0 run Python 3.11, 5.1 and later 3.13; Blender installs the wheels for its own):
 #
-#  1. the engine wheel, with its own build directory (never native/build, which `make setup` uses),
-#  2. auditwheel repair, which bundles libembree3 and libtbb into the wheel (needs patchelf),
-#  3. the wheels of the engine's runtime dependencies that Blender does not ship (plyfile, zstandard),
+#  1. per Python, the engine wheel, with its own build directory (never native/build, which `make setup` uses),
+#  2. auditwheel repair, which bundles libembree and libtbb into each wheel (needs patchelf),
+#  3. per Python, the wheels of requirements-extension.txt (the runtime dependencies Blender does not ship),
 #  4. a staged copy of the add-on (manifest, __init__.py, addon/, wheels/) built into a zip by Blender's own
 #     extension builder (blender_ext.py from the bpy wheel), which also validates the manifest.
 #
-# Usage: scripts/build_extension.sh [PYTHON]   (default .venv/bin/python; it needs bpy, auditwheel, patchelf)
-# Environment: SPLATRAY_EXT_BUILD (intermediate files, default build/extension), SPLATRAY_EXT_DIST (default dist).
+# Usage: scripts/build_extension.sh [PYTHON...]   (default .venv/bin/python). Each PYTHON builds the engine for
+# its own version (it needs nanobind and scikit-build-core); the first also runs the tools: bpy, auditwheel,
+# patchelf. Environment: SPLATRAY_EXT_BUILD (intermediate files, default build/extension), SPLATRAY_EXT_DIST
+# (default dist).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
-PY=${1:-$ROOT/.venv/bin/python}
-# Absolute, without resolving the venv's symlink (auditwheel runs tools from other directories).
-PY="$(cd "$(dirname "$PY")" && pwd)/$(basename "$PY")"
+[ $# -gt 0 ] || set -- "$ROOT/.venv/bin/python"
+# Absolute, without resolving the venvs' symlinks (auditwheel runs tools from other directories).
+PYTHONS=()
+for python in "$@"; do PYTHONS+=("$(cd "$(dirname "$python")" && pwd)/$(basename "$python")"); done
+PY=${PYTHONS[0]}
 BUILD=$(realpath -m "${SPLATRAY_EXT_BUILD:-build/extension}")
 DIST=$(realpath -m "${SPLATRAY_EXT_DIST:-dist}")
-# Runtime dependencies of the engine that Blender lacks (numpy and OpenImageIO come with Blender); tqdm is for
-# the trainer that the optimize operator starts.
-DEPENDENCIES=(plyfile==1.1.2 zstandard==0.25.0 tqdm==4.67.1)
+# name==version pins, comments and blank lines dropped.
+mapfile -t DEPENDENCIES < <(sed -e 's/#.*//' -e 's/[[:space:]]//g' -e '/^$/d' requirements-extension.txt)
 
 step() { printf '\n== %s\n' "$*"; }
 die() { printf 'build_extension: error: %s\n' "$*" >&2; exit 1; }
@@ -35,18 +39,23 @@ BLENDER_EXT=$("$PY" -c "import bpy, os; print(os.path.join(bpy.utils.system_reso
 rm -rf "$BUILD/raw" "$BUILD/stage"
 mkdir -p "$BUILD/raw" "$BUILD/stage/wheels" "$DIST"
 
-step "engine wheel (build directory $BUILD/cmake)"
-"$PY" -m pip wheel ./native -w "$BUILD/raw" --no-deps --no-build-isolation --disable-pip-version-check \
-  --config-settings=build-dir="$BUILD/cmake/{wheel_tag}"
-ENGINE_WHEEL=$(ls "$BUILD"/raw/splatray-*.whl)
+for python in "${PYTHONS[@]}"; do
+  version=$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])') || die "$python does not run"
+  tag=cp${version/./}
+  step "Python $version: engine wheel (build directory $BUILD/cmake)"
+  "$python" -c "import nanobind, scikit_build_core" 2>/dev/null \
+    || die "$python lacks nanobind or scikit-build-core, which build the engine (make setup installs them)"
+  "$python" -m pip wheel ./native -w "$BUILD/raw/$tag" --no-deps --no-build-isolation --disable-pip-version-check \
+    --config-settings=build-dir="$BUILD/cmake/{wheel_tag}"
 
-step "auditwheel repair (bundles Embree and TBB)"
-"$PY" -m auditwheel repair "$ENGINE_WHEEL" -w "$BUILD/stage/wheels"
+  step "Python $version: auditwheel repair (bundles Embree and TBB)"
+  "$PY" -m auditwheel repair "$(ls "$BUILD/raw/$tag"/splatray-*.whl)" -w "$BUILD/stage/wheels"
 
-step "dependency wheels: ${DEPENDENCIES[*]}"
-"$PY" -m pip download --disable-pip-version-check --no-deps --only-binary=:all: --python-version 3.11 \
-  --platform manylinux2014_x86_64 --platform manylinux_2_17_x86_64 --implementation cp \
-  -d "$BUILD/stage/wheels" "${DEPENDENCIES[@]}"
+  step "Python $version: dependency wheels: ${DEPENDENCIES[*]}"
+  "$PY" -m pip download --disable-pip-version-check --no-deps --only-binary=:all: --python-version "$version" \
+    --implementation cp --platform manylinux2014_x86_64 --platform manylinux_2_17_x86_64 \
+    --platform manylinux_2_28_x86_64 -d "$BUILD/stage/wheels" "${DEPENDENCIES[@]}"
+done
 
 step "staging the add-on"
 cp __init__.py "$BUILD/stage/"
