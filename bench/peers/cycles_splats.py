@@ -1,4 +1,12 @@
-"""Cycles as a peer: Gaussians rendered the way Blender splat add-ons do, as instanced icospheres.
+"""Cycles as a peer, two ways: Blender 5.3's native Gaussian splats, and instanced icospheres as the older splat
+add-ons did.
+
+Native (`add_native_splats`, Blender 5.3 and later): File > Import PLY (`bpy.ops.wm.ply_import`) makes a
+`PointCloud` of type 'GAUSSIAN_SPLAT' in the file's own axes with an identity matrix; Cycles ray-traces it
+stochastically. Its colours are read as sRGB-encoded (display-referred, as 3DGS trains them), decoded to linear,
+rendered linear, and the Standard view transform encodes the result back to sRGB for display.
+
+Icospheres (`add_splats`, what follows):
 
 The add-ons (3DGS importers for Blender) turn each Gaussian into a small mesh: a point cloud carries the means and
 per-Gaussian attributes, a geometry-nodes modifier puts an icosphere on every point (Instance on Points), rotated by
@@ -184,6 +192,22 @@ def _splat_material(bpy):
     return m
 
 
+def add_native_splats(bpy, ply_path, matrix=None):
+    """Imports `ply_path` with Blender's own PLY importer (a native GAUSSIAN_SPLAT point cloud, Blender 5.3 and
+    later) into the current scene, placed by `matrix` (object-to-world 4x4). Returns the object."""
+    import mathutils  # noqa: PLC0415
+
+    if bpy.ops.wm.ply_import(filepath=str(ply_path)) != {"FINISHED"}:
+        raise RuntimeError(f"Blender's PLY importer failed on {ply_path}")
+    (ob,) = bpy.context.selected_objects
+    if ob.type != "POINTCLOUD" or ob.data.type != "GAUSSIAN_SPLAT":
+        raise RuntimeError(f"{ply_path}: Blender {bpy.app.version_string} imported a {ob.type}, not Gaussian "
+                           "splats (native splats need Blender 5.3 or later)")
+    if matrix is not None:
+        ob.matrix_world = mathutils.Matrix(np.asarray(matrix, np.float64).tolist())
+    return ob
+
+
 def add_splats(bpy, cloud, matrix=None, name: str = "splats", extent_sigma: float | None = None):
     """Adds `cloud` to the current scene as icosphere instances placed by `matrix` (object-to-world 4x4)."""
     import mathutils  # noqa: PLC0415
@@ -252,16 +276,19 @@ def phases(timeline: list, total_seconds: float) -> dict:
     return {"sync_seconds": first, "sampling_seconds": total_seconds - first}
 
 
-def render_cycles(spec, *, cloud=None, matrix=None, extent_sigma: float | None = None, threads: int = 2,
-                  stats: dict | None = None, **settings) -> np.ndarray:
-    """cycles_reference.render_cycles(spec, **settings) with `cloud` added as icosphere instances (if given) and
-    Cycles on `threads` threads. stats gets build_seconds / seconds (render_cycles' own) plus sync_seconds and
-    sampling_seconds (see `phases`). Returns linear RGBA (H,W,4)."""
+def render_cycles(spec, *, cloud=None, native_ply=None, matrix=None, extent_sigma: float | None = None,
+                  threads: int = 2, stats: dict | None = None, **settings) -> np.ndarray:
+    """cycles_reference.render_cycles(spec, **settings) with `cloud` added as icosphere instances and/or the PLY
+    file `native_ply` as native splats (each if given, placed by `matrix`) and Cycles on `threads` threads. stats
+    gets build_seconds / seconds (render_cycles' own) plus sync_seconds and sampling_seconds (see `phases`).
+    Returns linear RGBA (H,W,4)."""
     from cycles_reference import render_cycles as reference_render  # noqa: PLC0415
 
     def build(bpy):
         if cloud is not None:
             add_splats(bpy, cloud, matrix, extent_sigma=extent_sigma)
+        if native_ply is not None:
+            add_native_splats(bpy, native_ply, matrix)
 
     timeline: list = []
     own: dict = {}
