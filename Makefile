@@ -28,9 +28,11 @@ setup-py313: $(VENV313)/.stamp-native
 	bash scripts/install_system_packages.sh
 	touch $@
 
-# $(call venv,interpreter,X.Y,venv,requirements file): creates the venv if needed and installs the pins.
+# $(call venv,interpreter,X.Y,venv,requirements file): creates the venv if needed and installs the pins
+# (Debian's own interpreters make venvs only with their pythonX.Y-venv package, installed here where missing).
 define venv
 	@test -n "$(1)" || { echo "make: Python $(2) not found (python$(2) on PATH or ~/.pyenv/versions/$(2).*): install it (Debian's python$(2) where apt has it, else pyenv install $(2)) or pass PYTHON$(subst .,,$(2))=/path/to/python$(2)" >&2; exit 1; }
+	$(1) -c "import ensurepip" 2>/dev/null || bash scripts/install_system_packages.sh python$(2)-venv
 	test -x $(3)/bin/python || $(1) -m venv $(3)
 	$(3)/bin/python $(PIP_INSTALL) -r $(4)
 	touch $(3)/.stamp-requirements
