@@ -76,7 +76,7 @@ $(VENV313)/.stamp-bench: bench/requirements-py313.txt $(VENV313)/.stamp-requirem
 	$(PY313) $(PIP_INSTALL) -r bench/requirements-py313.txt
 	touch $@
 
-# bench/bench_cycles.py against Blender 5.3's Cycles (about 25 minutes on 2 cores; docs/bench_cycles.md).
+# bench/bench_cycles.py against Blender 5.3's Cycles (about 20 minutes on 2 shared cores; docs/bench_cycles.md).
 bench-cycles: setup-py313 $(VENV313)/.stamp-bench
 	nice -n 10 $(PY313) bench/bench_cycles.py
 

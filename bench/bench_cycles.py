@@ -27,7 +27,7 @@ engine's PSNR interpolated in log seconds between its measured rungs).
 Floors (issue 17): on splats alone Splatray's default render is faster than Cycles at 1 spp and at least 30 dB
 more accurate than Cycles at 64 spp; on the mixed scene, at equal wall time, Splatray's error is the lower.
 
-Writes docs/bench_cycles.{md,json,png} and the pictures docs/bench_cycles_<scene>.png. About 25 minutes on two
+Writes docs/bench_cycles.{md,json,png} and the pictures docs/bench_cycles_<scene>.png. About 20 minutes on two
 shared cores; --quick is a smoke run (small images, few samples) into out/bench_quick/.
 
 Usage: nice -n 10 .venv-py313/bin/python bench/bench_cycles.py [--quick] [--out DIR]
@@ -56,14 +56,14 @@ from peers import cycles_splats  # noqa: E402
 from scene_fixtures import SceneSpec  # noqa: E402
 
 THREADS = 2
-SIZE = 256
+SIZE = 128
 LADDER_SPP = (1, 4, 16, 64)
 SPLATRAY_RUNS = 3  # Splatray's seconds are the median of these (its renders take about a second)
 SCENES = {"seal": "splats/seal.splat", "donut": "splats/donut.ply", "guitar": "splats/guitar.decoded.ply"}
 # Views of each cloud in its file's axes (3DGS: y down): Camera.framing's direction and field of view.
 VIEW = {"view_direction": (0.0, 0.35, 1.0), "up": (0.0, -1.0, 0.0), "fov_x_deg": 40.0}
 PIXEL_CENTRES = {"pixel_filter": "BOX", "filter_width": 0.01}  # Cycles' narrowest filter
-MIXED_PERCENT = 20
+MIXED_PERCENT = 10
 MIXED_SPP = (1, 4, 16, 64)
 MIXED_CONVERGED_SPP = 256
 FLOOR_ACCURACY_DB = 30.0
@@ -278,8 +278,15 @@ def chart(rows: list[dict], path: Path) -> None:
         for renderer in dict.fromkeys(r["renderer"] for r in rows if r["scene"] == name):
             own = sorted((r for r in rows if r["scene"] == name and r["renderer"] == renderer),
                          key=lambda r: r["seconds"])
+            colour = "tab:blue" if renderer.startswith("Splatray") else "tab:orange"
+            for r in own:
+                if not math.isfinite(r["psnr_db"]):  # identical to the reference: no point to plot
+                    ax.axvline(r["seconds"], color=colour, linestyle="--",
+                               label=f"{renderer}: {r['seconds']:.2f} s, identical to exact")
             finite = [r for r in own if math.isfinite(r["psnr_db"])]
-            ax.plot([r["seconds"] for r in finite], [r["psnr_db"] for r in finite], "o-", label=renderer)
+            if finite:
+                ax.plot([r["seconds"] for r in finite], [r["psnr_db"] for r in finite], "o-", color=colour,
+                        label=renderer)
             for r in finite:
                 ax.annotate(f"{r['spp']}", (r["seconds"], r["psnr_db"]), fontsize=7, xytext=(3, 3),
                             textcoords="offset points")
