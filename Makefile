@@ -53,10 +53,13 @@ $(VENV42)/.stamp-requirements: requirements-blender42.txt
 	touch $@
 
 # The whole suite under Blender 5.0 (Python 3.11; test_package.py also installs the zip into Blender 4.2), then the
-# add-on tests again under Blender 5.3 (Python 3.13). The tests install the extension zip, so it is built first.
+# add-on tests again under Blender 5.3 (Python 3.13); both legs run, and make test fails if either did. The tests
+# install the extension zip, so it is built first.
 test: setup setup-py313 $(VENV42)/.stamp-requirements dist/.stamp-extension
-	SPLATRAY_OLDEST_BLENDER_PYTHON=$(PY42) $(PY) -m pytest -c tests/pytest.ini -q tests
-	$(PY313) -m pytest -c tests/pytest.ini -q tests/addon
+	status=0; \
+	SPLATRAY_OLDEST_BLENDER_PYTHON=$(PY42) $(PY) -m pytest -c tests/pytest.ini -q tests || status=1; \
+	$(PY313) -m pytest -c tests/pytest.ini -q tests/addon || status=1; \
+	exit $$status
 
 # The demo: demo_files/build_demo.py builds out/demo.blend (the seal on a floor, a mirror, a glass sphere,
 # lights) and the Splatray engine renders it headless through the add-on.
