@@ -36,12 +36,25 @@ SCRIPT = textwrap.dedent("""
     import json, sys
     import bpy
     from mathutils import Vector
+    import importlib.machinery
     zip_path, out, splat, width, height = sys.argv[1:6]
-    assert bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                                    enable_on_install=True) == {"FINISHED"}
     python = "python%d.%d" % sys.version_info[:2]
     site = bpy.utils.user_resource("EXTENSIONS", path=f".local/lib/{python}/site-packages")
-    sys.path.insert(0, site)  # the engine from the zip's wheel, not this environment's
+
+    class ExtensionEngineOnly:
+        """As in a real Blender, whose Python has no engine: `splatray` comes only from the zip's wheel (the
+        add-on imports it as soon as it is enabled), never from this test environment."""
+        def find_spec(self, name, path=None, target=None):
+            if name != "splatray":
+                return None
+            spec = importlib.machinery.PathFinder.find_spec(name, [site])
+            if spec is None:
+                raise ModuleNotFoundError(f"splatray is not in the extension's wheels ({site})")
+            return spec
+
+    sys.meta_path.insert(0, ExtensionEngineOnly())
+    assert bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
+                                                    enable_on_install=True) == {"FINISHED"}
     import splatray
     assert splatray.__file__.startswith(site), splatray.__file__
     for obj in list(bpy.data.objects):  # (factory settings would disable the extension again)
