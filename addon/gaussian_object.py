@@ -378,7 +378,10 @@ def display_node_group():
         """Keeps only `color` (and the positions): the other attributes would be copied to every corner."""
         for name in (f"{SH_PREFIX}*", ATTR_SCALE, ATTR_ROTATION, ATTR_OPACITY):
             node = nodes.new("GeometryNodeRemoveAttribute")
-            node.inputs["Pattern Mode"].default_value = "Wildcard" if "*" in name else "Exact"
+            if "Pattern Mode" in node.inputs:  # Blender 5.0+: an input socket; 4.2 to 4.5: a node property
+                node.inputs["Pattern Mode"].default_value = "Wildcard" if "*" in name else "Exact"
+            else:
+                node.pattern_mode = "WILDCARD" if "*" in name else "EXACT"
             node.inputs["Name"].default_value = name
             links.new(geometry, node.inputs["Geometry"])
             geometry = node.outputs["Geometry"]
