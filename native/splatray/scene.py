@@ -201,7 +201,7 @@ class Scene:
         spatial_order: see gaussian_set (ignored for a set, which is built already).
         """
         is_set = isinstance(cloud, _core.GaussianSet)
-        label = name or ("a Gaussian set" if is_set else cloud.source)
+        label = name or ("cloud" if is_set else cloud.source)
         if color_space not in COLOR_SPACES:
             raise ValueError(f"{label}: color_space '{color_space}' is not one of {COLOR_SPACES}")
         # A cloud may be placed in both colour spaces (two prototypes); a prebuilt set is one prototype whose
@@ -214,7 +214,7 @@ class Scene:
         elif is_set and cloud.display_referred != (color_space == "srgb"):
             raise ValueError(f"{label}: already placed as {'linear' if color_space == 'srgb' else 'srgb'}; a set "
                              "has one colour space (build another with gaussian_set)")
-        return self._place("cloud", self._cloud_prototypes[key][1], matrix, name or label, lit=lit)
+        return self._place("cloud", self._cloud_prototypes[key][1], matrix, label, lit=lit)
 
     def add_mesh(self, vertices, triangles, normals=None, uvs=None, material_ids=None, matrix=None,
                  name: str | None = None) -> int:

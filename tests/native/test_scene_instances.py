@@ -84,3 +84,22 @@ def test_set_matrix_rejects_what_it_cannot_place(seal):
     with pytest.raises(ValueError, match="instance 'seal': matrix must be a finite 4x4"):
         scene.set_matrix(0, np.full((4, 4), np.nan))
     np.testing.assert_array_equal(sr.render(scene, view).rgba, before)
+
+
+def test_a_cloud_in_two_colour_spaces_is_two_prototypes_and_a_set_has_one(seal):
+    """A cloud placed as sRGB and as linear is stored twice and renders differently; a prebuilt set is one
+    prototype, so placing it in the other colour space is refused rather than silently re-reading the first."""
+    scene = sr.Scene()
+    scene.add_cloud(seal, translation(0.2, 0, 0))
+    scene.add_cloud(seal, translation(-0.2, 0, 0), color_space="linear")
+    assert scene.gaussian_count == 2 * len(seal)
+    view = camera(seal)
+    srgb, linear = sr.Scene(), sr.Scene()
+    srgb.add_cloud(seal)
+    linear.add_cloud(seal, color_space="linear")
+    assert not np.allclose(sr.render(srgb, view).rgba, sr.render(linear, view).rgba)
+    gaussians = sr.gaussian_set(seal)
+    placed = sr.Scene()
+    placed.add_cloud(gaussians, name="seal")
+    with pytest.raises(ValueError, match="seal: already placed as srgb"):
+        placed.add_cloud(gaussians, name="seal", color_space="linear")
