@@ -75,20 +75,22 @@ def _camera(args, cloud) -> Camera:
     return Camera.look_at(args.eye, target, args.up, args.fov, args.width, args.height, **options)
 
 
-def trained_color_space(scene_file) -> str:
-    """The colour space `python -m splatray train` recorded in the eval.json beside its output, else sRGB."""
+def trained_color_space(scene_file, default: str = "srgb") -> str:
+    """The colour space `python -m splatray train` recorded in the eval.json beside its output, else `default`
+    (the file's own, where its format declares one)."""
     record = Path(scene_file).with_name("eval.json")
     try:
-        color_space = json.loads(record.read_text()).get("color_space", "srgb")
+        color_space = json.loads(record.read_text()).get("color_space", default)
     except (OSError, ValueError, AttributeError):
-        return "srgb"
+        return default
     if color_space not in COLOR_SPACES:
         raise ValueError(f"{record}: color_space '{color_space}' is not one of {COLOR_SPACES}")
     return color_space
 
 
 def _run_render(args) -> int:
-    cloud = load(args.scene)
+    decoded = read(args.scene)
+    cloud = decoded.cloud
     camera = _camera(args, cloud)
     settings = dict(k=args.k, spp=args.spp, alpha_min=args.alpha_min, transmittance_min=args.transmittance_min,
                     sh_view=args.sh_view, threads=args.threads)
@@ -98,7 +100,7 @@ def _run_render(args) -> int:
             bar.update(100 * fraction - bar.n)
             return True
         scene = Scene()
-        scene.add_cloud(cloud, color_space=args.color_space or trained_color_space(args.scene))
+        scene.add_cloud(cloud, color_space=args.color_space or trained_color_space(args.scene, decoded.color_space))
         image = render(scene, camera, method=args.method, progress=progress, **settings)
     rgba = image.rgba
     if args.use_denoising:

@@ -97,6 +97,17 @@ def test_linear_cloud_is_carried_as_it_is(tmp_path, data_dir):
     assert psnr(exr[..., :4], composite) >= 60
 
 
+def test_a_glb_declaring_linear_colours_renders_them_as_they_are(tmp_path, data_dir):
+    """KHR_gaussian_splatting's colorSpace reaches the render: the donut written as a glb that declares
+    lin_rec709_display renders, with no --color-space, as its composite itself (as a linear cloud does)."""
+    name = "donut.ply"
+    cloud, cam, composite = window(data_dir, name)
+    (tmp_path / "splats").mkdir()
+    sr.save(sr.load(data_dir / "splats" / name), tmp_path / "splats" / "donut.glb", colour_space="lin_rec709_display")
+    exr = cli_render(tmp_path, tmp_path, "donut.glb", cam, "declared.exr")
+    assert psnr(exr[..., :4], composite) >= 60
+
+
 def test_a_segment_decodes_only_its_display_referred_share():
     """Two clouds in one segment, one sRGB and one linear: the linear one's light is carried as it is, the sRGB
     one's composite decoded (here each is alone on its own half of the view, and both overlap in the middle)."""

@@ -19,6 +19,7 @@ from .ply import read_ply, write_ply
 from .splat import read_splat
 
 SRGB, LINEAR = gltf.SRGB, gltf.LINEAR
+ENGINE_COLOR_SPACES = {SRGB: "srgb", LINEAR: "linear"}  # a file's colour space -> Scene.add_cloud's
 
 
 class Decoded(NamedTuple):
@@ -26,6 +27,11 @@ class Decoded(NamedTuple):
     named as glTF's KHR_gaussian_splatting names them."""
     cloud: GaussianCloud
     colour_space: str
+
+    @property
+    def color_space(self) -> str:
+        """The engine's name of that colour space (splatray.scene.COLOR_SPACES)."""
+        return ENGINE_COLOR_SPACES[self.colour_space]
 
 
 @dataclass(frozen=True)
