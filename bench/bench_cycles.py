@@ -200,8 +200,8 @@ def render_mixed(blend: Path, engine: str, spp: int, percent: int) -> tuple[np.n
     if engine == "CYCLES":
         c = scene.cycles
         c.device, c.samples, c.use_adaptive_sampling, c.use_denoising, c.seed = "CPU", spp, False, False, 0
-    else:
-        scene.splatray.samples = spp
+    else:  # the same terms: no denoising (Splatray's other defaults are Cycles' own, e.g. the indirect clamp)
+        scene.splatray.samples, scene.splatray.use_denoising = spp, False
     settings = scene.render.image_settings
     settings.file_format, settings.color_mode, settings.color_depth = "OPEN_EXR", "RGB", "32"
     with tempfile.TemporaryDirectory() as tmp:

@@ -42,8 +42,8 @@ SCRIPT = textwrap.dedent("""
     site = bpy.utils.user_resource("EXTENSIONS", path=f".local/lib/{python}/site-packages")
 
     class ExtensionEngineOnly:
-        """As in a real Blender, whose Python has no engine: `splatray` comes only from the zip's wheel (the
-        add-on imports it as soon as it is enabled), never from this test environment."""
+        # As in a real Blender, whose Python has no engine: `splatray` comes only from the zip's wheel (the
+        # add-on imports it as soon as it is enabled), never from this test environment.
         def find_spec(self, name, path=None, target=None):
             if name != "splatray":
                 return None
