@@ -4,6 +4,11 @@
     .venv/bin/python bench/bench_render_seal.py --quick    # a smoke run at 128x128, into out/bench_quick/
     .venv/bin/python bench/bench_render_seal.py --baseline /tmp/old-venv/bin/python  # also old code vs this
 
+The baseline is another build of the engine in a venv of its own that borrows .venv's dependencies:
+    git archive OLD native | tar -x -C /tmp/old-src && python3.11 -m venv /tmp/old-venv
+    echo "$PWD/.venv/lib/python3.11/site-packages" > /tmp/old-venv/lib/python3.11/site-packages/deps.pth
+    /tmp/old-venv/bin/python -m pip install --no-build-isolation --no-deps --ignore-installed /tmp/old-src/native
+
 Accuracy is the PSNR of premultiplied RGB (the image over black) against splatray's `exact` method, the
 reference of the rendering model. Writes bench_render_seal.json, .png and .md into docs/ (or --out).
 """
