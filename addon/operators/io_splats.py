@@ -50,14 +50,14 @@ class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
         return ImportHelper.invoke(self, context, event)
 
     def execute(self, context):
-        from splatray.cli import trained_color_space
+        from splatray.io import recorded_color_space
         start = time.perf_counter()
         native = None if self.representation == "AUTO" else self.representation == "NATIVE"
         imported = []
         try:
             for path in self.paths():
                 imported.append(go.import_file(path, self.file_axes, native=native))
-                imported[-1].splatray.color_space = trained_color_space(path)
+                imported[-1].splatray.color_space = recorded_color_space(path)
         except (ValueError, OSError) as error:
             for data in imported:  # nothing of a failed import stays in the file
                 go.remove_data(data)

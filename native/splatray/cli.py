@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -13,7 +12,7 @@ from tqdm import tqdm
 from .camera import Camera
 from .denoise import INPUT_PASSES, PREFILTERS, QUALITIES, DenoiseSettings, denoise
 from .imageio import write_image
-from .io import FORMATS, SplatFileError, format_of, load, read, save
+from .io import FORMATS, SplatFileError, format_of, load, read, recorded_color_space, save
 from .io.formats import by_suffix, suffixes, writable
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .scene import COLOR_SPACES, Scene
@@ -75,19 +74,6 @@ def _camera(args, cloud) -> Camera:
     return Camera.look_at(args.eye, target, args.up, args.fov, args.width, args.height, **options)
 
 
-def trained_color_space(scene_file, default: str = "srgb") -> str:
-    """The colour space `python -m splatray train` recorded in the eval.json beside its output, else `default`
-    (the file's own, where its format declares one)."""
-    record = Path(scene_file).with_name("eval.json")
-    try:
-        color_space = json.loads(record.read_text()).get("color_space", default)
-    except (OSError, ValueError, AttributeError):
-        return default
-    if color_space not in COLOR_SPACES:
-        raise ValueError(f"{record}: color_space '{color_space}' is not one of {COLOR_SPACES}")
-    return color_space
-
-
 def _run_render(args) -> int:
     decoded = read(args.scene)
     cloud = decoded.cloud
@@ -100,7 +86,7 @@ def _run_render(args) -> int:
             bar.update(100 * fraction - bar.n)
             return True
         scene = Scene()
-        scene.add_cloud(cloud, color_space=args.color_space or trained_color_space(args.scene, decoded.color_space))
+        scene.add_cloud(cloud, color_space=args.color_space or recorded_color_space(args.scene, decoded.color_space))
         image = render(scene, camera, method=args.method, progress=progress, **settings)
     rgba = image.rgba
     if args.use_denoising:

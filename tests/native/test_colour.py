@@ -108,6 +108,24 @@ def test_a_glb_declaring_linear_colours_renders_them_as_they_are(tmp_path, data_
     assert psnr(exr[..., :4], composite) >= 60
 
 
+def test_the_trainers_record_beside_a_file_sets_its_colour_space(tmp_path, data_dir):
+    """A cloud whose eval.json (the trainer's record) says linear renders as its composite without a flag; a
+    record naming no known colour space is an error naming the record."""
+    import json
+    import shutil
+    name = "donut.ply"
+    _, cam, composite = window(data_dir, name)
+    (tmp_path / "splats").mkdir()
+    shutil.copy(data_dir / "splats" / name, tmp_path / "splats" / name)
+    record = tmp_path / "splats" / "eval.json"
+    record.write_text(json.dumps({"color_space": "linear"}))
+    exr = cli_render(tmp_path, tmp_path, name, cam, "recorded.exr")
+    assert psnr(exr[..., :4], composite) >= 60
+    record.write_text(json.dumps({"color_space": "acescg"}))
+    with pytest.raises(ValueError, match=r"eval\.json: color_space 'acescg'"):
+        sr.io.recorded_color_space(tmp_path / "splats" / name)
+
+
 def test_a_segment_decodes_only_its_display_referred_share():
     """Two clouds in one segment, one sRGB and one linear: the linear one's light is carried as it is, the sRGB
     one's composite decoded (here each is alone on its own half of the view, and both overlap in the middle)."""

@@ -12,6 +12,7 @@ Writing an empty cloud gives an empty but valid file in every format.
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -20,10 +21,10 @@ import numpy as np
 from ..cloud import GaussianCloud
 from .errors import SplatFileError
 from .files import read_head
-from .formats import BY_NAME, FORMATS, Decoded, Format, by_suffix, suffixes, writable
+from .formats import BY_NAME, ENGINE_COLOR_SPACES, FORMATS, Decoded, Format, by_suffix, suffixes, writable
 from .sog import is_loose
 
-__all__ = ["FORMATS", "Decoded", "Format", "SplatFileError", "format_of", "load", "read", "save"]
+__all__ = ["FORMATS", "Decoded", "Format", "SplatFileError", "format_of", "load", "read", "recorded_color_space", "save"]
 
 _SNIFF_BYTES = 16
 
@@ -46,6 +47,20 @@ def read(path) -> Decoded:
         # A reader's check missed this: still the one error, naming the file.
         raise SplatFileError(source, f"unreadable data ({type(error).__name__}: {error})") from error
     return Decoded(cloud.sanitized(), colour_space)
+
+
+def recorded_color_space(path, default: str = "srgb") -> str:
+    """The colour space (splatray.scene.COLOR_SPACES) that `python -m splatray train` recorded in the eval.json
+    beside its output `path`, else `default` (the file's own, where its format declares one)."""
+    record = Path(path).with_name("eval.json")
+    try:
+        color_space = json.loads(record.read_text()).get("color_space", default)
+    except (OSError, ValueError, AttributeError):
+        return default
+    if color_space not in ENGINE_COLOR_SPACES.values():
+        raise ValueError(f"{record}: color_space '{color_space}' is not one of "
+                         f"{tuple(ENGINE_COLOR_SPACES.values())}")
+    return color_space
 
 
 def format_of(path) -> Format:
