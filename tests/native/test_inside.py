@@ -11,7 +11,7 @@ import pytest
 
 import splatray as sr
 
-from reference import render_reference
+from reference import render_reference, scene_linear
 
 OPACITY = 0.8
 PARTICLE_METHODS = ("kbuffer", "exact", "stochastic")
@@ -38,7 +38,9 @@ def test_a_camera_at_the_centre_sees_half_the_optical_depth(method):
     image = sr.render(one_gaussian(), camera_at(0.0), method=method, spp=spp)
     tolerance = {"stochastic": 0.04, "volume": 0.01}.get(method, 1e-3)
     assert centre_alpha(image.rgba) == pytest.approx(expected, abs=tolerance)
-    np.testing.assert_allclose(image.rgba[..., :3], image.rgba[..., 3:] * [0.9, 0.4, 0.1], atol=0.02)
+    # Its colour, as the light of an sRGB cloud: the composite of that alpha, decoded.
+    composite = np.concatenate([image.rgba[..., 3:] * [0.9, 0.4, 0.1], image.rgba[..., 3:]], axis=-1)
+    np.testing.assert_allclose(image.rgba[..., :3], scene_linear(composite, "srgb")[..., :3], atol=0.02)
 
 
 def test_the_particle_methods_match_the_reference_through_a_fly_through():
