@@ -59,7 +59,7 @@ def analytic_gradients(parameters, cam, weights, **settings):
 
 
 def reference_loss(arrays, cam, weights, **settings) -> float:
-    image = render_reference(Float64Cloud(arrays), cam, **settings)
+    image = render_reference(Float64Cloud(arrays), cam, color_space="linear", **settings)  # as training renders
     return float(np.sum(image.rgba * weights))
 
 
@@ -106,7 +106,7 @@ def scene():
 def test_forward_matches_reference(scene):
     parameters, cam, _, _ = scene
     engine = DifferentiableRender(parameters, RenderSettings(**SMOOTH)).forward(cam)
-    reference = render_reference(Float64Cloud(parameters.arrays()), cam, **SMOOTH).rgba
+    reference = render_reference(Float64Cloud(parameters.arrays()), cam, color_space="linear", **SMOOTH).rgba
     assert np.abs(engine - reference).max() < 1e-5
     assert reference[..., 3].max() > 0.5  # the Gaussians overlap: transmittance matters
 
@@ -135,7 +135,6 @@ def test_backward_refuses_a_reordered_scene(scene):
     rgba = render.forward(cam)
     reordered = sr.Scene()
     reordered.add_cloud(parameters.to_cloud())
-    reordered._native.prepare(render.settings.alpha_min, render.settings.bound_scale)
     render.scene = reordered
     with pytest.raises(ValueError, match=r"spatial_order=False"):
         render.backward(cam, rgba, np.ones_like(rgba))

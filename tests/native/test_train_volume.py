@@ -49,7 +49,7 @@ def scene():
 
 def grid_loss(arrays, cam, weights) -> float:
     image = render_volume_on_grid(Float64Cloud(arrays), cam, GRID, FINE["volume_step_min"],
-                                  alpha_min=FINE["alpha_min"])
+                                  alpha_min=FINE["alpha_min"], color_space="linear")  # as training renders
     return float(np.sum(image * weights))
 
 
@@ -57,7 +57,7 @@ def test_forward_matches_the_reference(scene):
     parameters, cam, _ = scene
     engine = DifferentiableRender(parameters, RenderSettings(**FINE)).forward(cam)
     reference = render_volume_on_grid(Float64Cloud(parameters.arrays()), cam, GRID, FINE["volume_step_min"],
-                                      alpha_min=FINE["alpha_min"])
+                                      alpha_min=FINE["alpha_min"], color_space="linear")
     assert np.abs(engine - reference).max() < 1e-5
     assert reference[..., 3].max() > 0.5  # the Gaussians overlap: transmittance matters
 

@@ -52,7 +52,7 @@ class DifferentiableRender:
         # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept. The
         # loss compares the composite itself with the photos, in their own encoding: no colour conversion.
         self.scene.add_cloud(parameters.to_cloud(), spatial_order=False, color_space="linear")
-        self._native_scene = self.scene.prepare(self.settings)
+        self.scene.prepare(self.settings)  # the BVH, built once for every view of this parameter set
         self._native_settings = self.settings.native()
 
     def forward(self, camera: Camera) -> np.ndarray:
@@ -62,7 +62,7 @@ class DifferentiableRender:
         """Gradients for dLoss/dRGBA `d_rgba` (H,W,4) of the image `rgba` that forward(camera) returned."""
         p = self.parameters
         grads = Gradients.zeros_like(p)
-        _core.backward(self._native_scene, camera.native(), self._native_settings, p.means,
+        _core.backward(self.scene.prepare(self.settings), camera.native(), self._native_settings, p.means,
                        p.log_scales, p.rotations, p.opacity_logits, p.sh, rgba,
                        np.ascontiguousarray(d_rgba, dtype=np.float32), grads.means, grads.log_scales,
                        grads.rotations, grads.opacity_logits, grads.sh, grads.weights)
