@@ -51,12 +51,13 @@ def test_the_progress_callback_cancels_within_a_block():
 def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
     source, out = tmp_path / "one_point.ply", tmp_path / "image.png"
     subprocess.run([sys.executable, "-c", PRELUDE + f"sr.save(cloud, {str(source)!r})"], check=True, timeout=300)
+    # 256x256: minutes of work even on a quiet machine (64x64 finished in 8 s there), so the cancel lands mid-way.
     cli = subprocess.Popen([sys.executable, "-m", "splatray", "render", str(source), "--out", str(out), "--width",
-                            "64", "--height", "64", "--eye", "0", "0", "-2"], stderr=subprocess.PIPE, text=True)
+                            "256", "--height", "256", "--eye", "0", "0", "-2"], stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 180
     seen = ""
     # The progress bar past 0%: the BVH is built (which cannot be cancelled) and the traversals are under way.
-    while not re.search(r"render 64x64: +[1-9]\d*%", seen) and time.monotonic() < deadline:
+    while not re.search(r"render 256x256: +[1-9]\d*%", seen) and time.monotonic() < deadline:
         seen += cli.stderr.read(1)
     cli.send_signal(signal.SIGINT)
     started = time.monotonic()
