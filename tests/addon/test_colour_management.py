@@ -38,7 +38,10 @@ def framed_scene(bpy, scene, name):
     assert bpy.ops.splatray.import_splats(filepath=str(SPLATS / name)) == {"FINISHED"}
     obj = bpy.context.active_object
     fov = math.degrees(2 * math.atan(18 / LENS))
-    cloud_means = np.array([v.co for v in obj.data.vertices], np.float64)
+    positions = obj.data.attributes["position"].data  # a mesh cloud's or a native splat cloud's
+    cloud_means = np.empty(len(positions) * 3, np.float32)
+    positions.foreach_get("vector", cloud_means)
+    cloud_means = cloud_means.reshape(-1, 3).astype(np.float64)
     view = sr.Camera.framing(cloud_means, WIDTH, HEIGHT, fov, view_direction=(0.3, 1.0, -0.4), up=(0, 0, 1))
     camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
     camera.data.lens = LENS

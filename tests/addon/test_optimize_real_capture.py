@@ -38,5 +38,7 @@ def test_cancel_resume_and_import_on_a_real_capture(optimize, bpy_scene, tmp_pat
     assert scores["test_every"] == 8 and scores["test_views"] == ["DSC_0001.JPG", "DSC_0009.JPG"]
     assert scores["background"] is None  # photos without alpha: nothing composited
     obj = bpy_scene.objects[job.object_name]
-    assert obj.data.splatray.is_gaussians and obj.data.splatray.file_axes == "RDF"
-    assert len(obj.data.vertices) == scores["gaussians"] == len(sr.load(out / "point_cloud.ply"))
+    # A native splat cloud on Blender 5.3 and later, a mesh cloud before.
+    assert getattr(obj.data, "type", None) == "GAUSSIAN_SPLAT" or obj.data.splatray.is_gaussians
+    assert obj.data.splatray.file_axes == "RDF"
+    assert len(obj.data.attributes["position"].data) == scores["gaussians"] == len(sr.load(out / "point_cloud.ply"))
