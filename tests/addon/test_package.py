@@ -82,6 +82,12 @@ SCRIPT = textwrap.dedent("""
     print("RESULT " + json.dumps({"engine": splatray.__file__, "addon": addon.__file__,
                                   "blender": list(bpy.app.version),
                                   "camera": [list(r) for r in camera.matrix_world]}))
+    if bpy.app.version < (5, 0, 0):
+        # Blender 4.2 as a Python module dies with SIGSEGV while the interpreter shuts down, after everything
+        # above has run (seen with bpy 4.2.23; 5.0 and 5.3 exit cleanly): the render is what is tested here.
+        import os
+        sys.stdout.flush()
+        os._exit(0)
 """)
 
 needs_zip = pytest.mark.skipif(not ZIPS, reason="the extension zip is not built (scripts/build_extension.sh)")
