@@ -11,10 +11,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 PRELUDE = """
 import sys, time
 import numpy as np
-import pytest
 import splatray as sr
 n = 10**6
 cloud = sr.GaussianCloud(np.zeros((n, 3)), np.full((n, 3), 0.1), np.tile([1.0, 0, 0, 0], (n, 1)), np.full(n, 0.005),
