@@ -63,9 +63,9 @@ def render(target: GaussianCloud | Scene, camera: Camera, method: str = "kbuffer
            outputs=tuple(OUTPUTS), **settings) -> Image:
     """Renders a cloud or a Scene through `camera` into the named `outputs` (OUTPUTS; only those are computed).
 
-    progress: optional callable(fraction_done), called about 20 times a second from the calling thread while the
-    engine renders in another; returning False cancels the render (RenderCancelled is raised), as does a
-    KeyboardInterrupt. Settings: see RenderSettings.
+    progress: optional callable(fraction_done), called with 0 before the engine starts, then about 20 times a second
+    from the calling thread while the engine renders in another, and last with the fraction done at the end;
+    returning False cancels the render (RenderCancelled is raised), as does a KeyboardInterrupt. Settings: see RenderSettings.
     """
     options = RenderSettings(method=method, **settings)
     names = _check_outputs(outputs)
@@ -99,26 +99,32 @@ def _run(render_tiles, control, progress) -> dict:
     if progress is None:
         return render_tiles()
     result: dict = {}
+    finished = threading.Event()
 
     def work() -> None:
         try:
             result["stats"] = render_tiles()
         except BaseException as error:  # handed to the calling thread
             result["error"] = error
+        finally:
+            finished.set()
 
-    worker = threading.Thread(target=work, name="splatray-render", daemon=True)
-    worker.start()
+    # The worker's end is awaited on an Event, not with Thread.join(timeout): a KeyboardInterrupt inside the
+    # latter can leave the thread marked as stopped while it still runs (CPython 3.11, bpo-45274's cleanup).
+    if progress(0.0) is False:
+        raise RenderCancelled("render cancelled before it began")
+    threading.Thread(target=work, name="splatray-render", daemon=True).start()
     try:
         running = True
         while running:  # at least once, the last time with the fraction done at the end
-            worker.join(PROGRESS_INTERVAL)
-            running = worker.is_alive()
+            running = not finished.wait(PROGRESS_INTERVAL)
             if progress(control.progress) is False and running:
                 raise RenderCancelled(f"render cancelled at {100 * control.progress:.0f}%")
-    finally:  # a cancel, the callback's error or a KeyboardInterrupt: stop the engine before going on
-        if worker.is_alive():
-            control.cancel()
-            worker.join()
+    except BaseException:  # a cancel, the callback's error or a KeyboardInterrupt: stop the engine first
+        control.cancel()
+        finished.wait()
+        result.clear()  # the engine's own error, if any, holds this frame in a reference cycle
+        raise
     if "error" in result:
-        raise result["error"]
+        raise result.pop("error")
     return result["stats"]

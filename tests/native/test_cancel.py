@@ -50,16 +50,37 @@ def test_the_progress_callback_cancels_within_a_block():
         assert seconds < 3.0, (method, run.stdout)
 
 
-@pytest.mark.xfail(strict=False, reason="known bug, open: on a quiet machine the CLI's Ctrl-C did not stop the "
-                   "render (bare-clone CI runs: at 64x64 it finished and wrote the image; at 256x256 it was still "
-                   "running 60 s later), while under load it stopped within 10 s; the progress-callback cancel "
-                   "(the test above) holds")
+INTERRUPTED = PRELUDE + """
+import _thread, threading
+ctrl_c = threading.Timer(0.2, _thread.interrupt_main)  # lands while the render waits for its engine thread
+def progress(fraction):
+    if fraction > 0 and ctrl_c.ident is None:  # the traversals are under way, and no Ctrl-C yet
+        ctrl_c.start()
+    return True
+try:
+    sr.render(cloud, camera, progress=progress)
+except KeyboardInterrupt:
+    # Python 3.11's Thread.join(timeout), interrupted, marks a running thread stopped: the engine must really be.
+    print("engine threads left:", [t.name for t in threading.enumerate() if t.name == "splatray-render"])
+"""
+
+
+def test_a_keyboard_interrupt_stops_the_engine_before_it_propagates():
+    run = subprocess.run([sys.executable, "-c", INTERRUPTED], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "engine threads left: []" in run.stdout, run.stdout + run.stderr
+    assert "leaked" not in run.stderr, run.stderr
+
+
 def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
     source, out = tmp_path / "one_point.ply", tmp_path / "image.png"
     subprocess.run([sys.executable, "-c", PRELUDE + f"sr.save(cloud, {str(source)!r})"], check=True, timeout=300)
     # 256x256: minutes of work even on a quiet machine (64x64 finished in 8 s there), so the cancel lands mid-way.
+    # The CLI as a terminal's foreground job runs it: with SIGINT's default action. A job started in the background
+    # (as CI may run the tests) inherits SIGINT ignored, and Python then rightly never raises KeyboardInterrupt.
     cli = subprocess.Popen([sys.executable, "-m", "splatray", "render", str(source), "--out", str(out), "--width",
-                            "256", "--height", "256", "--eye", "0", "0", "-2"], stderr=subprocess.PIPE, text=True)
+                            "256", "--height", "256", "--eye", "0", "0", "-2"], stderr=subprocess.PIPE, text=True,
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 180
     seen = ""
     # The progress bar past 0%: the BVH is built (which cannot be cancelled) and the traversals are under way.
@@ -73,4 +94,5 @@ def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
         cli.kill()
     assert cli.returncode == 130, seen + rest
     assert "cancelled; nothing written" in rest and not out.exists()
+    assert "leaked" not in rest, rest  # nanobind's report: the engine was still running when Python exited
     assert time.monotonic() - started < 10  # the interpreter's exit included; a block alone takes about 14 s

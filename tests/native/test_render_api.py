@@ -21,10 +21,12 @@ def test_progress_reaches_one_and_cancel_stops(donut):
     cam = sr.Camera.framing(donut.means, 96, 64, 40)
     seen = []
     full = sr.render(donut, cam, progress=lambda f: seen.append(f))
-    assert seen and seen[-1] == 1.0 and all(a < b for a, b in zip(seen, seen[1:]))
+    assert seen[0] == 0.0 and seen[-1] == 1.0 and all(a <= b for a, b in zip(seen, seen[1:]))
     assert np.array_equal(full.rgba, sr.render(donut, cam).rgba), "chunked rendering must not change the image"
-    with pytest.raises(sr.RenderCancelled):
-        sr.render(donut, cam, progress=lambda f: f < 0.3)
+    # A cancel asked at the first call stops before any work: deterministic however fast the machine (a cancel in
+    # the middle of a render is test_cancel's).
+    with pytest.raises(sr.RenderCancelled, match="before it began"):
+        sr.render(donut, cam, progress=lambda f: False)
 
 
 def test_storage_order_is_invisible(donut):
