@@ -51,7 +51,8 @@ def test_the_progress_callback_cancels_within_a_block():
 
 
 INTERRUPTED = PRELUDE + """
-import _thread, threading
+import _thread, signal, threading
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, whatever this test inherited
 ctrl_c = threading.Timer(0.2, _thread.interrupt_main)  # lands while the render waits for its engine thread
 def progress(fraction):
     if fraction > 0 and ctrl_c.ident is None:  # the traversals are under way, and no Ctrl-C yet
