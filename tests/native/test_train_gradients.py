@@ -13,6 +13,7 @@ import pytest
 
 import splatray as sr
 from splatray.render import RenderSettings
+from splatray.transform import quaternions_to_matrices
 from splatray.train.differentiable import DifferentiableRender
 from splatray.train.parameters import PARAMETER_NAMES, GaussianParameters, sigmoid
 
@@ -150,7 +151,10 @@ def test_clamped_alpha_has_no_geometry_or_opacity_gradient():
     rng = np.random.default_rng(3)
     parameters = random_parameters(rng, 3, sh_degree=0, opacity=(0.4, 0.6))
     parameters.opacity_logits[0] = 8.0  # opacity 0.9997: alpha_max clamps it near its centre
-    parameters.log_scales[0] = np.log(20.0)  # so wide that alpha_max clamps it on every pixel
+    # A disc facing the camera, so wide that alpha_max clamps it on every pixel, and thin, so that the camera lies
+    # wholly outside it (a ray that starts inside one sees the share beyond its start, which the geometry moves).
+    parameters.rotations[0] = (1, 0, 0, 0)
+    parameters.log_scales[0] = np.log((20.0, 0.05, 20.0))
     cam = camera(6, 5)
     weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
     gradients = analytic_gradients(parameters, cam, weights, **SMOOTH)
@@ -173,3 +177,32 @@ def test_pixels_without_loss_gradient_contribute_nothing(scene):
     parameters, cam, _, _ = scene
     gradients = analytic_gradients(parameters, cam, np.zeros((cam.height, cam.width, 4), np.float32), **SMOOTH)
     assert not any(a.any() for a in gradients.arrays().values())
+
+
+
+@pytest.fixture(scope="module")
+def inside_scene():
+    """The camera among the Gaussians: its rays start inside several of them, with peaks ahead of, about and behind
+    the start, where alpha is the share of the optical depth beyond the start (docs/rendering_model.md)."""
+    rng = np.random.default_rng(11)
+    parameters = random_parameters(rng, 6, sh_degree=1)
+    eye = np.array([0.05, -0.1, 0.02])
+    cam = sr.Camera.look_at(eye, (0.1, 1, 0), (0, 0, 1), 70, 10, 8, clip_start=0.02)
+    weights = rng.uniform(-1, 1, (cam.height, cam.width, 4)).astype(np.float32)
+    return parameters, cam, weights, analytic_gradients(parameters, cam, weights, **SMOOTH)
+
+
+def test_the_inside_scene_starts_inside_gaussians(inside_scene):
+    parameters, cam, _, _ = inside_scene
+    cloud = Float64Cloud(parameters.arrays())
+    whitened = np.einsum("nji,nj->ni", quaternions_to_matrices(cloud.rotations), cam.matrix[:3, 3] - cloud.means)
+    distances = np.linalg.norm(whitened / cloud.scales, axis=1)  # the eye's, in standard deviations
+    assert (distances < 2.5).sum() >= 3  # within 6 the share beyond the start counts; here it is far below 1
+
+
+@pytest.mark.parametrize("name", PARAMETER_NAMES)
+def test_gradient_of_rays_that_start_inside_gaussians(inside_scene, name):
+    parameters, cam, weights, gradients = inside_scene
+    numeric = finite_difference(parameters, name, cam, weights, **SMOOTH)
+    assert np.linalg.norm(numeric) > 1e-3
+    assert relative_error(getattr(gradients, name), numeric) < RELATIVE_ERROR

@@ -104,9 +104,6 @@ inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
     return std::min(response.alpha_max, std::exp(log_alpha));  // finite: log_alpha is bounded below
 }
 
-// Beyond this many standard deviations of its profile along the ray, a Gaussian lies wholly ahead of the ray's
-// start (the share behind, erfc(6 / sqrt 2) / 2 = 1e-9, is below float precision).
-constexpr double kWhollyAheadSigmas = 6;
 constexpr float kWhollyAheadSigmasSquared = float(kWhollyAheadSigmas * kWhollyAheadSigmas);
 
 // A ray that starts inside a Gaussian (docs/rendering_model.md) sees the share f of its optical depth that lies

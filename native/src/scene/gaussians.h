@@ -59,6 +59,10 @@ inline RayProfile ray_profile(const Particle& p, float ox, float oy, float oz, f
     return {peak, c[0] * c[0] + c[1] * c[1] + c[2] * c[2], dd};
 }
 
+// Beyond this many standard deviations of its profile along a ray, a Gaussian lies wholly ahead of the ray's
+// start, and the ray sees its peak alpha (the share behind, erfc(6 / sqrt 2) / 2 = 1e-9, is below float precision).
+constexpr double kWhollyAheadSigmas = 6;
+
 // Squared Mahalanobis radius of a Gaussian's bound: beyond sqrt(2 ln(opacity / alpha_min)) its alpha stays
 // under alpha_min; bound_scale scales it.
 inline float bound_radius_squared(float opacity, float alpha_min, float bound_scale) {

@@ -1,10 +1,12 @@
 // Backward pass of the kbuffer render. Each ray's traversal is replayed (the very code the render runs,
 // traverse_kbuffer, so the hits, their order and where the ray stops are the same) and its hits are
 // differentiated front to back from the final colour and transmittance (as 3DGRT does).
+#include <algorithm>
 #include <cmath>
 #include <optional>
 
 #include "render/methods.h"
+#include "scene/gaussians.h"
 #include "train/backward.h"
 #include "train/gradients.h"
 
@@ -25,10 +27,42 @@ void accumulate_alpha_gradient(const ActivatedGaussian& g, const Vec3d& offset, 
     accumulate_distance_gradient(g, moments, slot);
 }
 
-// The peak t* = −(o'·d') / (d'·d') of a Gaussian on a ray, in double from the trained parameters.
-double peak(const ActivatedGaussian& g, Vec3 origin, Vec3 direction) {
+// A Gaussian's profile along a ray, in double from the trained parameters: D²(t) = D²(t*) + dd (t − t*)², with
+// the peak t* = −(o'·d') / (d'·d') and dd = d'·d'.
+struct Profile {
+    double peak, dd;
+};
+
+Profile profile(const ActivatedGaussian& g, Vec3 origin, Vec3 direction) {
     const Vec3d o = g.whiten(g.offset(origin, direction, 0)), d = g.whiten(make_vec3d(direction));
-    return -dot(o, d) / dot(d, d);
+    const double dd = dot(d, d);
+    return {-dot(o, d) / dd, dd};
+}
+
+// Adds dL/d(parameters) for dL/dalpha' of a hit the ray starts inside: alpha' = 1 − (1 − a)^f, a the peak alpha
+// and f = Φ(u) the share of the profile beyond the start, u = (t* − start)·sqrt(dd) (docs/rendering_model.md).
+// u is a function of the coefficients of D²(t* + τ) = c0 + c1 τ + c2 τ² (c1 = 0 at the peak, c2 = dd), and those
+// of D² at the three points t* − h, t*, t* + h; so its gradient reaches the parameters as three points' dL/dD²,
+// as a peak's does. h = 1/sqrt(dd), a standard deviation, keeps the three points apart in whitened space.
+void accumulate_inside_gradient(const ActivatedGaussian& g, const ObjectFrame& frame, const Profile& profile,
+                                double ahead, double d_alpha, float alpha_max, float* slot) {
+    const double root_dd = std::sqrt(profile.dd), u = ahead * root_dd;
+    const double share = 0.5 * std::erfc(-u * 0.70710678118654752);
+    const Vec3d at_peak = g.offset(frame.origin, frame.direction, profile.peak);
+    const Vec3d whitened = g.whiten(at_peak);
+    const double a = std::min(double(alpha_max), g.opacity * std::exp(-0.5 * dot(whitened, whitened)));
+    const double survival = std::pow(1 - a, share);  // (1 − a)^f
+    accumulate_alpha_gradient(g, at_peak, d_alpha * share * survival / (1 - a), alpha_max, slot);
+
+    const double d_u = -d_alpha * survival * std::log1p(-a) * std::exp(-0.5 * u * u) * 0.39894228040143268;
+    // u = (t0 − start)·sqrt(c2) − c1 / (2 sqrt(c2)) about t0 = t*, where c1 = 0.
+    const double d_c1 = -d_u / (2 * root_dd), d_c2 = d_u * ahead / (2 * root_dd);
+    const double h = 1 / root_dd;  // c1 = (D²₊ − D²₋) / 2h, c2 = (D²₊ + D²₋ − 2 D²₀) / 2h²
+    DistanceMoments moments;
+    moments.add_point(d_c1 / (2 * h) + d_c2 / (2 * h * h), g.offset(frame.origin, frame.direction, profile.peak + h));
+    moments.add_point(-d_c1 / (2 * h) + d_c2 / (2 * h * h), g.offset(frame.origin, frame.direction, profile.peak - h));
+    moments.add_point(-d_c2 / (h * h), at_peak);
+    accumulate_distance_gradient(g, moments, slot);
 }
 
 // Replays one ray's compositing and differentiates each hit from the final colour and transmittance:
@@ -72,9 +106,13 @@ private:
             d_alpha -= d_rgba_[c] * (double(rgba_[c]) - double(accumulated[c])) * inv_survival;
         }
         const ActivatedGaussian gaussian(cloud_, hit.index);
-        const Vec3d offset = gaussian.offset(frame_.origin, frame_.direction,
-                                             peak(gaussian, frame_.origin, frame_.direction));
-        accumulate_alpha_gradient(gaussian, offset, d_alpha, settings_.alpha_max, slot);
+        const Profile along = profile(gaussian, frame_.origin, frame_.direction);
+        const double ahead = along.peak - double(ray_.start);
+        if (ahead > 0 && ahead * ahead * along.dd >= kWhollyAheadSigmas * kWhollyAheadSigmas)
+            accumulate_alpha_gradient(gaussian, gaussian.offset(frame_.origin, frame_.direction, along.peak), d_alpha,
+                                      settings_.alpha_max, slot);
+        else
+            accumulate_inside_gradient(gaussian, frame_, along, ahead, d_alpha, settings_.alpha_max, slot);
     }
 
     const Scene& scene_;
