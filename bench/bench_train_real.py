@@ -53,10 +53,15 @@ class CountWatch:
 
 
 def score_cloud(cloud, views) -> dict:
-    """Held-out PSNR and SSIM of a PLY rendered by splatray (kbuffer, over black, as the trainer scores)."""
+    """Held-out PSNR and SSIM of a PLY rendered by splatray (kbuffer, over black) as the trainer scores its own
+    Gaussians: the composite of the SH colours itself, which 3DGS trainers compare with the photos. So the PLY's
+    display-referred colours are not sRGB-decoded (a linear colour space), which would show them about half as
+    bright as the photos."""
+    scene = sr.Scene()
+    scene.add_cloud(cloud, color_space="linear")
     scores = []
     for view in views:
-        image = np.clip(sr.render(cloud, view.camera, method="kbuffer").rgba[..., :3], 0, 1)
+        image = np.clip(sr.render(scene, view.camera, method="kbuffer").rgba[..., :3], 0, 1)
         scores.append((psnr(image, view.image), ssim(image, view.image)))
     return {"psnr": float(np.mean([s[0] for s in scores])), "ssim": float(np.mean([s[1] for s in scores])),
             "gaussians": len(cloud)}
