@@ -65,7 +65,8 @@ def render(target: GaussianCloud | Scene, camera: Camera, method: str = "kbuffer
 
     progress: optional callable(fraction_done), called with 0 before the engine starts, then about 20 times a second
     from the calling thread while the engine renders in another, and last with the fraction done at the end;
-    returning False cancels the render (RenderCancelled is raised), as does a KeyboardInterrupt. Settings: see RenderSettings.
+    returning False cancels the render (RenderCancelled is raised), as does a KeyboardInterrupt.
+    Settings: see RenderSettings.
     """
     options = RenderSettings(method=method, **settings)
     names = _check_outputs(outputs)
@@ -109,10 +110,10 @@ def _run(render_tiles, control, progress) -> dict:
         finally:
             finished.set()
 
-    # The worker's end is awaited on an Event, not with Thread.join(timeout): a KeyboardInterrupt inside the
-    # latter can leave the thread marked as stopped while it still runs (CPython 3.11, bpo-45274's cleanup).
     if progress(0.0) is False:
         raise RenderCancelled("render cancelled before it began")
+    # The worker's end is awaited on an Event, not with Thread.join(timeout): a KeyboardInterrupt inside the
+    # latter can leave the thread marked as stopped while it still runs (CPython 3.11, bpo-45274's cleanup).
     threading.Thread(target=work, name="splatray-render", daemon=True).start()
     try:
         running = True
