@@ -53,11 +53,15 @@ class SPLATRAY_PT_render(_SplatrayPanel, bpy.types.Panel):
         layout.prop(context.scene.render, "film_transparent", text="Transparent Film")
 
 
-class SPLATRAY_PT_light_paths(_SplatrayPanel, bpy.types.Panel):
-    bl_label = "Light Paths"
+class _RenderSubpanel(_SplatrayPanel):
+    """A closed-by-default section of the Render panel."""
     bl_context = "render"
     bl_parent_id = "SPLATRAY_PT_render"
     bl_options = {"DEFAULT_CLOSED"}
+
+
+class SPLATRAY_PT_light_paths(_RenderSubpanel, bpy.types.Panel):
+    bl_label = "Light Paths"
 
     def draw(self, context):
         layout = split_layout(self.layout)
@@ -79,11 +83,8 @@ class SPLATRAY_PT_light_paths(_SplatrayPanel, bpy.types.Panel):
         column.prop(settings, "caustics_refractive", text="Refractive")
 
 
-class SPLATRAY_PT_denoising(_SplatrayPanel, bpy.types.Panel):
+class SPLATRAY_PT_denoising(_RenderSubpanel, bpy.types.Panel):
     bl_label = "Denoising"
-    bl_context = "render"
-    bl_parent_id = "SPLATRAY_PT_render"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout = split_layout(self.layout)
@@ -98,11 +99,8 @@ class SPLATRAY_PT_denoising(_SplatrayPanel, bpy.types.Panel):
                 sub.prop(settings, f"{prefix}denoising_{name}")
 
 
-class SPLATRAY_PT_render_advanced(_SplatrayPanel, bpy.types.Panel):
+class SPLATRAY_PT_render_advanced(_RenderSubpanel, bpy.types.Panel):
     bl_label = "Gaussians"
-    bl_context = "render"
-    bl_parent_id = "SPLATRAY_PT_render"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout = split_layout(self.layout)
