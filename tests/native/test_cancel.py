@@ -76,7 +76,7 @@ def test_a_keyboard_interrupt_stops_the_engine_before_it_propagates():
 def test_ctrl_c_stops_the_cli_and_writes_nothing(tmp_path):
     source, out = tmp_path / "one_point.ply", tmp_path / "image.png"
     subprocess.run([sys.executable, "-c", PRELUDE + f"sr.save(cloud, {str(source)!r})"], check=True, timeout=300)
-    # 256x256: minutes of work even on a quiet machine (64x64 finished in 8 s there), so the cancel lands mid-way.
+    # 256x256: about two minutes of work on a quiet machine (128x128 took 30 s), so the Ctrl-C lands mid-way.
     # The CLI as a terminal's foreground job runs it: with SIGINT's default action. A job started in the background
     # (as CI may run the tests) inherits SIGINT ignored, and Python then rightly never raises KeyboardInterrupt.
     cli = subprocess.Popen([sys.executable, "-m", "splatray", "render", str(source), "--out", str(out), "--width",
