@@ -10,8 +10,8 @@ namespace splatray {
 
 // What the Gaussians in front of the first surface contribute to a ray.
 struct GaussianSegment {
-    Vec3 radiance;       // the composite of the colours as the clouds store them (what training differentiates)
-    SplitRadiance light;  // the same, split by colour space: light.scene_linear() is what light transport carries
+    SplitRadiance light;  // the composite split by colour space: light.scene_linear() is what light transport carries
+    Vec3 radiance;        // the composite of the colours as the clouds store them, where asked for (training's)
     float transmittance = 1;
     float depth_sum = 0;  // sum of weight * t, weight = T * alpha
     uint32_t composited = 0;
@@ -20,51 +20,62 @@ struct GaussianSegment {
 };
 
 // The colour of a Gaussian seen along a ray: its SH evaluated with the view direction of sh_view, which lives in
-// the cloud's object space. Shared by every method that colours Gaussians.
+// the cloud's object space. Shared by every method that colours Gaussians. What depends on the instance alone (its
+// cloud, light factors, the ray in its object space and the SH basis there) is found once per instance met: a ray's
+// hits mostly come from one.
 class GaussianShading {
 public:
     GaussianShading(const Scene& scene, const Ray& ray, const RenderSettings& settings)
         : scene_(scene), ray_(ray), settings_(settings) {}
 
     GaussianColor shade(uint32_t instance_id, uint32_t index) {
-        const Instance& instance = scene_.instance(instance_id);
-        const GaussianSet& cloud = scene_.cloud(instance.prototype);
+        if (instance_id != instance_id_) enter(instance_id);
         GaussianColor c;
-        c.lighting = instance.light_factors.empty() ? 1.0f : instance.light_factors[index];
-        c.display_referred = cloud.display_referred();
-        if (settings_.sh_view == ShView::center) {
-            c.unlit = sh_color(cloud.sh_degree(), cloud.sh(index),
-                               normalize(cloud.particle(index).mean - instance.world_to_object.point(ray_.origin)));
-            return c;
-        }
-        // The ray's direction in the instance's object space: its SH basis once per ray and instance.
-        if (instance_id != cached_instance_) {
-            cached_instance_ = instance_id;
-            sh_basis(cloud.sh_degree(), normalize(instance.world_to_object.vector(ray_.direction)), cached_basis_);
-        }
-        c.unlit = sh_color_from_basis(cloud.sh_degree(), cloud.sh(index), cached_basis_);
+        c.lighting = light_factors_ ? light_factors_[index] : 1.0f;
+        c.display_referred = cloud_->display_referred();
+        c.unlit = settings_.sh_view == ShView::center
+                      ? sh_color(cloud_->sh_degree(), cloud_->sh(index), normalize(cloud_->particle(index).mean - origin_))
+                      : sh_color_from_basis(cloud_->sh_degree(), cloud_->sh(index), basis_);
         return c;
     }
     Vec3 color(uint32_t instance_id, uint32_t index) { return shade(instance_id, index).lit(); }
 
 private:
+    void enter(uint32_t instance_id) {
+        const Instance& instance = scene_.instance(instance_id);
+        instance_id_ = instance_id;
+        cloud_ = &scene_.cloud(instance.prototype);
+        light_factors_ = instance.light_factors.empty() ? nullptr : instance.light_factors.data();
+        if (settings_.sh_view == ShView::center)
+            origin_ = instance.world_to_object.point(ray_.origin);
+        else
+            sh_basis(cloud_->sh_degree(), normalize(instance.world_to_object.vector(ray_.direction)), basis_);
+    }
+
     const Scene& scene_;
     const Ray& ray_;
     const RenderSettings& settings_;
-    uint32_t cached_instance_ = kInvalidId;
-    float cached_basis_[16];
+    uint32_t instance_id_ = kInvalidId;
+    const GaussianSet* cloud_ = nullptr;
+    const float* light_factors_ = nullptr;
+    Vec3 origin_;      // sh_view center: the ray's origin in the instance's object space
+    float basis_[16];  // otherwise: the SH basis of the ray's direction there
 };
 
 class Compositor {
 public:
-    Compositor(const Scene& scene, const Ray& ray, const RenderSettings& settings)
-        : shading_(scene, ray, settings), settings_(settings) {}
+    // The backward pass differentiates segment.radiance, which only it reads: the forward render leaves it out
+    // (its sums per hit cost 1% of a seal render).
+    enum class Radiance { split, split_and_stored };
+
+    Compositor(const Scene& scene, const Ray& ray, const RenderSettings& settings, Radiance kept = Radiance::split)
+        : shading_(scene, ray, settings), settings_(settings), stored_(kept == Radiance::split_and_stored) {}
 
     // Composites one hit (given in order). Returns false once the ray is saturated.
     bool add(const GaussianHit& hit) {
         const float weight = segment.transmittance * hit.alpha;
         const GaussianColor color = shading_.shade(hit.instance, hit.index);
-        segment.radiance += color.lit() * weight;
+        if (stored_) segment.radiance += color.lit() * weight;
         segment.light.add(color, weight);
         segment.depth_sum += weight * hit.t;
         segment.transmittance *= 1 - hit.alpha;
@@ -77,6 +88,7 @@ public:
 private:
     GaussianShading shading_;
     const RenderSettings& settings_;
+    bool stored_;
 };
 
 }  // namespace splatray

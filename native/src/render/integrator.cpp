@@ -4,6 +4,7 @@
 #include <atomic>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
@@ -33,24 +34,15 @@ void sample_4d(uint32_t index, uint32_t pixel_seed, float out[4]) {
     }
 }
 
-// A pixel's sums of the outputs the film asks for, and its luminance moments for adaptive sampling.
+// A pixel's sums of the outputs the film asks for, and its luminance moments for adaptive sampling. Each output's
+// code is a template instance, unrolled over the table, so that its channels and reduction are constants: a loop
+// over the table, branching on them per output and sample, cost 2% of a seal render.
 class PixelSum {
 public:
     bool done = false;
 
     void add(const PathSample& s, const Film& film) {
-        for (int o = 0; o < kOutputCount; ++o) {
-            if (!film.wants(Output(o))) continue;
-            float v[kMaxOutputChannels + 1];
-            s.values(Output(o), v);
-            const OutputInfo& output = kOutputs[o];
-            if (output.reduction == Reduction::sum) {
-                counts_[o] += uint32_t(v[0]);
-                continue;
-            }
-            const int n = output.channels + (output.reduction == Reduction::weighted_mean ? 1 : 0);
-            for (int c = 0; c < n; ++c) sums_[o][c] += v[c];
-        }
+        add_each(s, film, std::make_index_sequence<kOutputCount>());
         const double y = 0.2126 * s.radiance.x + 0.7152 * s.radiance.y + 0.0722 * s.radiance.z;
         luminance_ += y;
         luminance_squared_ += y * y;
@@ -63,24 +55,50 @@ public:
         return std::sqrt(variance / n) <= threshold * std::max(mean, 1e-2);
     }
     void write(const Film& film, size_t pixel) const {
-        const float inv = 1.0f / float(std::max(samples_, 1u));
-        for (int o = 0; o < kOutputCount; ++o) {
-            if (!film.wants(Output(o))) continue;
-            const OutputInfo& output = kOutputs[o];
-            if (output.reduction == Reduction::sum) {
-                static_cast<int32_t*>(film.buffers[o])[pixel] = int32_t(counts_[o]);
-                continue;
-            }
-            float* out = static_cast<float*>(film.buffers[o]) + size_t(output.channels) * pixel;
-            const float weight = sums_[o][output.channels];
+        write_each(film, pixel, std::make_index_sequence<kOutputCount>());
+    }
+
+private:
+    template <size_t... O>
+    void add_each(const PathSample& s, const Film& film, std::index_sequence<O...>) {
+        (add_output<Output(O)>(s, film), ...);
+    }
+    template <size_t... O>
+    void write_each(const Film& film, size_t pixel, std::index_sequence<O...>) const {
+        (write_output<Output(O)>(film, pixel), ...);
+    }
+
+    template <Output O>
+    void add_output(const PathSample& s, const Film& film) {
+        if (!film.wants(O)) return;
+        constexpr OutputInfo output = info(O);
+        float v[kMaxOutputChannels + 1];
+        s.values(O, v);
+        if constexpr (output.reduction == Reduction::sum) {
+            counts_[int(O)] += uint32_t(v[0]);
+        } else {
+            constexpr int n = output.channels + (output.reduction == Reduction::weighted_mean ? 1 : 0);
+            for (int c = 0; c < n; ++c) sums_[int(O)][c] += v[c];
+        }
+    }
+
+    template <Output O>
+    void write_output(const Film& film, size_t pixel) const {
+        if (!film.wants(O)) return;
+        constexpr OutputInfo output = info(O);
+        if constexpr (output.reduction == Reduction::sum) {
+            static_cast<int32_t*>(film.buffers[int(O)])[pixel] = int32_t(counts_[int(O)]);
+        } else {
+            float* out = static_cast<float*>(film.buffers[int(O)]) + size_t(output.channels) * pixel;
+            const float* sums = sums_[int(O)];
+            const float inv = 1.0f / float(std::max(samples_, 1u)), weight = sums[output.channels];
             for (int c = 0; c < output.channels; ++c)
-                out[c] = output.reduction == Reduction::mean ? sums_[o][c] * inv
-                         : weight > 0                        ? sums_[o][c] / weight
+                out[c] = output.reduction == Reduction::mean ? sums[c] * inv
+                         : weight > 0                        ? sums[c] / weight
                                                              : std::numeric_limits<float>::infinity();
         }
     }
 
-private:
     float sums_[kOutputCount][kMaxOutputChannels + 1] = {};
     uint32_t counts_[kOutputCount] = {};
     double luminance_ = 0, luminance_squared_ = 0;

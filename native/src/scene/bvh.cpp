@@ -106,17 +106,20 @@ inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
 
 constexpr float kWhollyAheadSigmasSquared = float(kWhollyAheadSigmas * kWhollyAheadSigmas);
 
-// A ray that starts inside a Gaussian (docs/rendering_model.md) sees the share f of its optical depth that lies
-// beyond the start, f = erfc(-(peak - start) sqrt(dd) / sqrt 2) / 2: alpha = 1 - (1 - peak alpha)^f, at the start
-// when the peak lies behind it. Continuous as the start crosses the peak, and the volume method's density through
-// the same Gaussian gives the same alpha. Returns false when the Gaussian lies wholly ahead (alpha and t unchanged).
-inline bool inside_alpha(double peak, double dd, float start, float& t, float& alpha) {
-    const double ahead = peak - double(start);
-    if (ahead > 0 && ahead * ahead * dd >= kWhollyAheadSigmas * kWhollyAheadSigmas) return false;
-    const double share = 0.5 * std::erfc(-ahead * std::sqrt(dd) * 0.70710678118654752);
+// Whether a Gaussian whose peak lies `ahead` of a ray's start, with profile width dd, lies wholly ahead of it:
+// the ray then sees its peak alpha. Without a branch: it is asked of every candidate hit.
+inline bool wholly_ahead(float ahead, float dd) {
+    return (ahead > 0) & (ahead * ahead * dd >= kWhollyAheadSigmasSquared);
+}
+
+// A ray that starts inside a Gaussian, one not wholly_ahead (docs/rendering_model.md), sees the share f of its
+// optical depth that lies beyond the start, f = erfc(-(peak - start) sqrt(dd) / sqrt 2) / 2: alpha = 1 - (1 - peak
+// alpha)^f, at the start when the peak lies behind it. Continuous as the start crosses the peak, and the volume
+// method's density through the same Gaussian gives the same alpha.
+inline void inside_alpha(double peak, double dd, float start, float& t, float& alpha) {
+    const double share = 0.5 * std::erfc(-(peak - double(start)) * std::sqrt(dd) * 0.70710678118654752);
     alpha = float(-std::expm1(share * std::log1p(-double(alpha))));
     t = std::max(t, std::nextafter(start, std::numeric_limits<float>::infinity()));
-    return true;
 }
 
 void cloud_bounds(const RTCBoundsFunctionArguments* args) {
@@ -220,23 +223,23 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         log_alphas[i] = peak_log_alpha(p, profile.d2);
     });
     const GaussianResponse& response = *context->response;
-    // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably), and
-    // those that may start inside the Gaussian: not wholly ahead of tnear, which is at or beyond the ray's start.
-    uint32_t candidates = 0, near_start = 0;
-    for (unsigned i = 0; i < n; ++i) {
-        const float tfar = RTCRayN_tfar(rays, args->N, i), ahead = peaks[i] - RTCRayN_tnear(rays, args->N, i);
+    // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably). This
+    // loop stays as lean as it is: a test it gains costs every lane of every callback, where the candidates' loop
+    // below sees a sixth of them (the test of the start, made here, cost 4% of a seal render's instructions).
+    uint32_t candidates = 0;
+    for (unsigned i = 0; i < n; ++i)
         candidates |= uint32_t((args->valid[i] != 0) & (log_alphas[i] >= response.log_alpha_min) &
-                               (peaks[i] <= tfar)) << i;
-        near_start |= uint32_t(!((ahead > 0) & (ahead * ahead * dds[i] >= kWhollyAheadSigmasSquared))) << i;
-    }
+                               (peaks[i] <= RTCRayN_tfar(rays, args->N, i))) << i;
     for (; candidates != 0; candidates &= candidates - 1) {
         const unsigned i = unsigned(__builtin_ctz(candidates));
         const unsigned ray = RTCRayN_id(rays, args->N, i);
         float t = peaks[i], alpha = peak_alpha(log_alphas[i], response);
         // Hits lie beyond the start (order_key needs positive t): one the ray starts inside is seen from there.
-        if ((near_start >> i & 1) && inside_alpha(peaks[i], dds[i], context->starts[ray], t, alpha) &&
-            !(t <= RTCRayN_tfar(rays, args->N, i)))
-            continue;
+        const float start = context->starts[ray];
+        if (!wholly_ahead(t - start, dds[i])) {
+            inside_alpha(peaks[i], dds[i], start, t, alpha);
+            if (!(t <= RTCRayN_tfar(rays, args->N, i))) continue;
+        }
         if (!(alpha >= response.alpha_min)) continue;
         const GaussianHit hit{args->primID, t, alpha, args->context->instID[0]};
         if (!precedes(context->after[ray], hit)) continue;
@@ -270,10 +273,10 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
         const GaussianResponse& response = *context->response;
         if (log_alphas[i] >= response.log_alpha_min) {
             float alpha = peak_alpha(log_alphas[i], response);
-            const float tnear = RTCRayN_tnear(ray, n, i), ahead = t - tnear;
-            const bool inside = !(ahead > 0 && ahead * ahead * dds[i] >= kWhollyAheadSigmasSquared) &&
-                                inside_alpha(peaks[i], dds[i], context->starts[RTCRayN_id(ray, n, i)], t, alpha);
-            if ((inside || t > tnear) && t < tfar && alpha >= response.alpha_min)
+            const float start = context->starts[RTCRayN_id(ray, n, i)];
+            const bool inside = !wholly_ahead(t - start, dds[i]);
+            if (inside) inside_alpha(peaks[i], dds[i], start, t, alpha);
+            if ((inside || t > RTCRayN_tnear(ray, n, i)) && t < tfar && alpha >= response.alpha_min)
                 context->transmittance *= 1.0f - alpha;
         }
         if (context->transmittance < context->transmittance_min)

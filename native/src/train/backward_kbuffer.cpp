@@ -72,9 +72,10 @@ class BackwardSink final : public HitSink {
 public:
     BackwardSink(const Scene& scene, const TrainableCloud& cloud, const Ray& ray, const RenderSettings& settings,
                  const float* rgba, const float* d_rgba, float* gradients)
-        : scene_(scene), cloud_(cloud), ray_(ray), settings_(settings), compositor_(scene, ray, settings),
-          rgba_(rgba), d_rgba_(d_rgba), gradients_(gradients),
-          sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)), stride_(GradientSlot::stride(sh_count_)) {}
+        : scene_(scene), cloud_(cloud), ray_(ray), settings_(settings),
+          compositor_(scene, ray, settings, Compositor::Radiance::split_and_stored), rgba_(rgba), d_rgba_(d_rgba),
+          gradients_(gradients), sh_count_((cloud.sh_degree + 1) * (cloud.sh_degree + 1)),
+          stride_(GradientSlot::stride(sh_count_)) {}
 
     bool composite(const GaussianHit& hit) override {
         const float transmittance = compositor_.segment.transmittance;
