@@ -25,7 +25,7 @@ DATA_ROOTS = (REPO_ROOT.parent / "shared" / "data", REPO_ROOT / "tests" / "data"
 DOCS = REPO_ROOT / "docs"
 
 
-def _parser(doc: str, quick_help: str):
+def bench_parser(doc: str, quick_help: str):
     import argparse
 
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -35,15 +35,15 @@ def _parser(doc: str, quick_help: str):
     return parser
 
 
-def _output_folder(args) -> Path:
+def output_folder(args) -> Path:
     return args.out or (REPO_ROOT / "out" / "bench_quick" if args.quick else DOCS)
 
 
 def bench_arguments(doc: str, quick_help: str):
     """The options every benchmark takes: --quick (a smoke run) and --out. Returns (quick, output folder):
     docs/ for a full run, out/bench_quick/ (ignored by git) for a quick one, unless --out says otherwise."""
-    args = _parser(doc, quick_help).parse_args()
-    return args.quick, _output_folder(args)
+    args = bench_parser(doc, quick_help).parse_args()
+    return args.quick, output_folder(args)
 
 
 def baseline_arguments(doc: str, quick_help: str, jobs: dict):
@@ -53,7 +53,7 @@ def baseline_arguments(doc: str, quick_help: str, jobs: dict):
     hidden --baseline-worker), it serves the jobs and exits."""
     import argparse
 
-    parser = _parser(doc, quick_help)
+    parser = bench_parser(doc, quick_help)
     parser.add_argument("--baseline", metavar="PYTHON",
                         help="a Python whose splatray is the code to compare against, e.g. main's engine in "
                              "another venv: its renders interleave with this run's and the JSON holds the ratios")
@@ -63,7 +63,7 @@ def baseline_arguments(doc: str, quick_help: str, jobs: dict):
         serve_baseline(jobs)
         raise SystemExit(0)
     baseline = Baseline(args.baseline, Path(sys.argv[0]).resolve()) if args.baseline else None
-    return args.quick, _output_folder(args), baseline
+    return args.quick, output_folder(args), baseline
 
 
 class Baseline:
