@@ -159,10 +159,18 @@ def test_resume_on_lund_door_reproduces_the_uninterrupted_run(tmp_path):
         np.testing.assert_array_equal(getattr(resumed.parameters, name), value, err_msg=name)
 
 
-def test_density_control_does_not_depend_on_the_scene_scale():
+def test_density_control_does_not_depend_on_the_scene_scale(monkeypatch):
     """The same views of a scene ten times larger (cameras and all) train the same: density control's thresholds
     are relative to the cameras' radius and the criterion is per pixel of screen motion, so the same Gaussians are
-    cloned, split and pruned, ten times larger."""
+    cloned, split and pruned, ten times larger.
+
+    Float rounding differs between the scales, and 200 Adam steps carry it (0.17% of the extent at most, measured):
+    a Gaussian whose criterion lies that close to its threshold may fall either side. So each densification's
+    clones, splits and prunes may differ between the runs by the Gaussians within 1% of a threshold in either run,
+    and by no more; those are few, under 5% of the decisions (measured: 17 near a threshold against 782 clones,
+    splits and prunes; a threshold absolute in scene units would move hundreds)."""
+    import splatray.train.trainer as trainer_module
+    from splatray.train.density import apparent_scales, densify_and_prune
     from test_train_optimizer import synthetic_config, synthetic_views
 
     views = synthetic_views()
@@ -174,16 +182,39 @@ def test_density_control_does_not_depend_on_the_scene_scale():
     config = synthetic_config(iterations=201, densify_from=100, densify_until=200)
     small, large = Trainer(views, config), Trainer(scaled, config)
     assert large.extent == pytest.approx(10 * small.extent)
+
+    events = []  # per densification of the run: ((cloned, split, pruned), Gaussians within 1% of a threshold)
+
+    def recorded(parameters, statistics, density, centre, extent, visible, rng):
+        scales = apparent_scales(parameters, centre, extent)
+        relative = np.stack([statistics.mean_gradient() / density.gradient_threshold,
+                             scales / (density.clone_max_scale * extent), scales / (density.prune_max_scale * extent),
+                             parameters.opacities() / density.prune_opacity])
+        change = densify_and_prune(parameters, statistics, density, centre, extent, visible, rng)
+        events[-1].append(((change.cloned, change.split, change.pruned),
+                           int((np.abs(relative - 1) < 0.01).any(axis=0).sum())))
+        return change
+
+    monkeypatch.setattr(trainer_module, "densify_and_prune", recorded)
     counts = []
     for trainer in (small, large):
+        events.append([])
         trainer.run()
         counts.append(len(trainer.parameters))
-    assert counts[0] == counts[1] and counts[0] != config.initial_count, counts
-    # Morton order may break its ties differently: each Gaussian is matched to its nearest counterpart. Float
-    # rounding differs between the scales, and 200 Adam steps carry it: measured 0.17% of the extent at most.
-    means, expected = large.parameters.means / 10, small.parameters.means
-    nearest = np.sqrt(((means[:, None] - expected[None]) ** 2).sum(-1)).min(1)
-    assert nearest.max() < 1e-2 * small.extent, nearest.max()
+    assert counts[0] != config.initial_count and len(events[0]) == len(events[1]) >= 2, (counts, events)
+    near_total = decided_total = 0
+    for (decided_small, near_small), (decided_large, near_large) in zip(*events):
+        near = near_small + near_large
+        near_total += near
+        decided_total += sum(decided_small)
+        assert all(abs(a - b) <= near for a, b in zip(decided_small, decided_large)), events
+    assert abs(counts[0] - counts[1]) <= near_total < 0.05 * decided_total, (counts, events)
+    # Morton order may break its ties differently: each Gaussian is matched to its nearest counterpart, but for
+    # those the other run has fewer of (a decision that fell the other way), which have none.
+    distances = np.sqrt(((large.parameters.means[:, None] / 10 - small.parameters.means[None]) ** 2).sum(-1))
+    for nearest, unmatched in ((distances.min(1), counts[1] - counts[0]), (distances.min(0), counts[0] - counts[1])):
+        matched = np.sort(nearest)[:len(nearest) - max(unmatched, 0)]
+        assert matched.max() < 1e-2 * small.extent, matched.max()
 
 
 def test_a_slow_time_limited_run_still_densifies():

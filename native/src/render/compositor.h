@@ -33,9 +33,10 @@ public:
         GaussianColor c;
         c.lighting = light_factors_ ? light_factors_[index] : 1.0f;
         c.display_referred = cloud_->display_referred();
+        const int degree = cloud_->sh_degree();
         c.unlit = settings_.sh_view == ShView::center
-                      ? sh_color(cloud_->sh_degree(), cloud_->sh(index), normalize(cloud_->particle(index).mean - origin_))
-                      : sh_color_from_basis(cloud_->sh_degree(), cloud_->sh(index), basis_);
+                      ? sh_color(degree, cloud_->sh(index), normalize(cloud_->particle(index).mean - origin_))
+                      : sh_color_from_basis(degree, cloud_->sh(index), basis_);
         return c;
     }
     Vec3 color(uint32_t instance_id, uint32_t index) { return shade(instance_id, index).lit(); }

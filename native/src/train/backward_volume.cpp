@@ -49,50 +49,29 @@ class TileGradients {
 public:
     TileGradients(const Scene& scene, const TrainableCloud& cloud, float* gradients)
         : scene(scene), cloud(cloud), gradients(gradients), sh_count((cloud.sh_degree + 1) * (cloud.sh_degree + 1)),
-          stride(GradientSlot::stride(sh_count)), tile_slot_(cloud.count, 0) {}
-
-    struct Sums {
-        DistanceMoments moments;
-        double d_log_density = 0;
-        uint32_t index = 0;
-    };
-    // The tile's sums for Gaussian `index`.
-    Sums& sums(uint32_t index) {
-        uint32_t& n = tile_slot_[index];
-        if (n == 0) {
-            tile_sums_.push_back(Sums{});
-            tile_sums_.back().index = index;
-            n = uint32_t(tile_sums_.size());
-        }
-        return tile_sums_[n - 1];
-    }
+          stride(GradientSlot::stride(sh_count)), sums(cloud) {}
 
     // The sums are linear in what each ray adds (DistanceMoments in the cloud's object space, and dL/d ln σ).
     void finish() {
-        for (const Sums& sums : tile_sums_) {
-            tile_slot_[sums.index] = 0;
-            float* slot = gradients + size_t(sums.index) * size_t(stride);
+        sums.drain([&](const TileSums::Sums& gaussian_sums) {
+            float* slot = gradients + size_t(gaussian_sums.index) * size_t(stride);
             // The density σ = density_scale · −ln(1 − min(o, kDensityOpacityMax)) / (sqrt(2π) (s_x s_y s_z)^(1/3)),
             // o = sigmoid(logit): d ln σ / dlogit = o / −ln(1 − o) (−ln(1 − sigmoid) is softplus), zero where the
             // opacity is clamped.
-            const ActivatedGaussian gaussian(cloud, sums.index);
+            const ActivatedGaussian& gaussian = gaussian_sums.gaussian;
+            const double d_log_density = gaussian_sums.d_log_density;
             if (gaussian.opacity < kDensityOpacityMax)
-                slot[GradientSlot::opacity] +=
-                    float(sums.d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
-            for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-sums.d_log_density / 3);
-            accumulate_distance_gradient(gaussian, sums.moments, slot);
-        }
-        tile_sums_.clear();
+                slot[GradientSlot::opacity] += float(d_log_density * gaussian.opacity / -std::log1p(-gaussian.opacity));
+            for (int k = 0; k < 3; ++k) slot[GradientSlot::log_scale + k] += float(-d_log_density / 3);
+            accumulate_distance_gradient(gaussian, gaussian_sums.moments, slot);
+        });
     }
 
     const Scene& scene;
     const TrainableCloud& cloud;
     float* const gradients;
     const int sh_count, stride;
-
-private:
-    std::vector<uint32_t> tile_slot_;  // per Gaussian: 1 + its position in tile_sums_, 0 if the tile has none
-    std::vector<Sums> tile_sums_;
+    TileSums sums;
 };
 
 // Replays one ray and adds its gradients into the tile's. The colour's chain rule runs once per Gaussian and
@@ -169,7 +148,7 @@ private:
         // dL/d ln σ = Σ dL/dτ · τ; the integrand is density · exp(−rate² z²) = σ' exp(−D²(t)/2): dL/dD² at t is
         // −density exp(−rate² z²) dL/dτ / 2, at the offset p(t) = p(peak) + z d from the mean. Both add up over
         // the tile's rays (TileGradients::finish).
-        TileGradients::Sums& sums = tile_.sums(g.index);
+        TileSums::Sums& sums = tile_.sums.sums(g.index);
         sums.d_log_density += g.density * sum.moment[0];
         const float* mean = tile_.cloud.means + 3 * size_t(g.index);
         Vec3d base;

@@ -6,6 +6,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <functional>
+#include <vector>
 
 #include "render/settings.h"
 #include "train/backward.h"
@@ -61,6 +62,45 @@ void accumulate_distance_gradient(const ActivatedGaussian& g, const DistanceMome
 // Adds dL/d(SH coefficients) for dL/dcolour `d_color` of a colour max(0, 0.5 + Σ_k c_k Y_k): a channel clamped at 0
 // has none.
 void accumulate_color_gradient(const float* basis, int sh_count, Vec3 color, const double d_color[3], float* slot);
+
+// What a tile's rays add up per Gaussian through its geometry: the moments of dL/dD² (linear in what each ray
+// adds), and for the volume method dL/d ln σ. The chain rule from there to the parameters (accumulate_distance_
+// gradient) then runs once per Gaussian and tile instead of once per hit or step, and each Gaussian the tile's rays
+// meet is activated once for all of them (activation and the chain rule per hit were a quarter of training).
+class TileSums {
+public:
+    struct Sums {
+        ActivatedGaussian gaussian;
+        DistanceMoments moments;
+        double d_log_density = 0;
+        uint32_t index;
+    };
+    explicit TileSums(const TrainableCloud& cloud) : cloud_(cloud), position_(cloud.count, 0) {}
+
+    // The tile's sums for Gaussian `index`.
+    Sums& sums(uint32_t index) {
+        uint32_t& n = position_[index];
+        if (n == 0) {
+            sums_.push_back(Sums{ActivatedGaussian(cloud_, index), {}, 0, index});
+            n = uint32_t(sums_.size());
+        }
+        return sums_[n - 1];
+    }
+    // visit(sums) for each Gaussian the tile's rays reached, then the tile is empty.
+    template <typename Visit>
+    void drain(Visit&& visit) {
+        for (const Sums& sums : sums_) {
+            position_[sums.index] = 0;
+            visit(sums);
+        }
+        sums_.clear();
+    }
+
+private:
+    const TrainableCloud& cloud_;
+    std::vector<uint32_t> position_;  // per Gaussian: 1 + its position in sums_, 0 if the tile has none
+    std::vector<Sums> sums_;
+};
 
 // A ray in a cloud instance's object space, where the Gaussians and their SH live; entering the same instance
 // again costs nothing (the SH basis depends on the view direction only: once per ray and instance).
