@@ -119,6 +119,31 @@ def test_photometric_loss_gradient():
     assert ssim(target, target) == pytest.approx(1.0)
 
 
+def test_ssim_filter_and_gradient_on_an_image_larger_than_a_block():
+    """The blur, done in blocks of rows by matrix products, against a brute-force 2D correlation with zero padding,
+    on an image that spans two blocks along each axis; SSIM's gradient there against central differences."""
+    from splatray.train.losses import SSIM_WINDOW, _blur, _gaussian_window
+
+    rng = np.random.default_rng(5)
+    image, target = rng.uniform(0, 1, (70, 131, 3)), rng.uniform(0, 1, (70, 131, 3))
+    window, r = np.outer(_gaussian_window(), _gaussian_window()), SSIM_WINDOW // 2
+    padded = np.pad(image, ((r, r), (r, r), (0, 0)))
+    expected = np.zeros_like(image)
+    for dy in range(SSIM_WINDOW):
+        for dx in range(SSIM_WINDOW):
+            expected += window[dy, dx] * padded[dy:dy + 70, dx:dx + 131]
+    np.testing.assert_allclose(_blur(image), expected, rtol=0, atol=1e-14)
+
+    _, analytic = ssim(image, target, gradient=True)
+    for pixel in [(0, 0, 0), (5, 63, 1), (63, 64, 2), (64, 65, 0), (69, 130, 1), (35, 100, 2)]:
+        shifted = image.copy()
+        shifted[pixel] += 1e-5
+        plus = ssim(shifted, target)
+        shifted[pixel] -= 2e-5
+        numeric = (plus - ssim(shifted, target)) / 2e-5
+        assert analytic[pixel] == pytest.approx(numeric, rel=1e-4, abs=1e-10), pixel
+
+
 def test_isotropy_loss_gradient_and_clamp():
     log_scales = np.log(np.array([[1.0, 1.5, 30.0], [1.0, 2.0, 3.0]], np.float32))
     value, analytic = isotropy(log_scales, 10.0)
