@@ -39,7 +39,6 @@ public:
                       : sh_color_from_basis(degree, cloud_->sh(index), basis_);
         return c;
     }
-    Vec3 color(uint32_t instance_id, uint32_t index) { return shade(instance_id, index).lit(); }
 
 private:
     void enter(uint32_t instance_id) {
