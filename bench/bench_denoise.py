@@ -1,10 +1,12 @@
 """Fireflies and the denoiser on the demo frame (demo_files/build_demo.py: the seal, a floor, a mirror, a glass
 sphere, a sun and an area light), against a converged reference.
 
-Renders, at WIDTH x HEIGHT (the demo's framing, smaller: a 1,024-spp reference at 800x450 takes hours on two
-shared cores; at 128x72 about ten minutes):
+Renders a window of the demo frame at the demo's own 800x450, through Blender's border render: the glass sphere,
+its shadow and caustic, the floor and the seal's plinth (a 1,024-spp reference of the whole frame would take
+hours on two cores; a smaller frame of the same view would give the denoiser fewer pixels per feature than a
+user's render has):
   reference   1,024 spp, Splatray's defaults (Cycles': sample_clamp_indirect 10, blur_glossy 1, caustics on, MIS
-              for every light of some size)
+              for every light of some size), another seed than the 16-spp renders
   before      16 spp without the firefly remedies (sample_clamp_indirect 0, blur_glossy 0)
   after       16 spp, the defaults
   denoised    `after` through OpenImageDenoise (albedo and normal guides, Cycles' Accurate prefilter)
@@ -36,8 +38,15 @@ SPECKLE = 0.25  # displayed-value error that reads as a speckle
 NO_REMEDIES = dict(sample_clamp_indirect=0.0, blur_glossy=0.0)
 
 
-def demo_scene(width: int, height: int):
-    """(scene, camera, settings) of the demo .blend, synced through the add-on at width x height."""
+FRAME = (800, 450)  # the demo's resolution (demo_files/build_demo.py)
+# The window, in pixels of FRAME: x0, x1, y0, y1 with y from the bottom, as Blender's border.
+WINDOW = (340, 580, 50, 185)  # 240x135: the sphere, its shadow, the floor, the seal's plinth
+QUICK_WINDOW = (432, 496, 90, 126)  # 64x36
+
+
+def demo_scene(width: int, height: int, window: tuple[int, int, int, int]):
+    """(scene, camera, settings) of the demo .blend at width x height, its `window` alone (Blender's border),
+    synced through the add-on."""
     import importlib
 
     import bpy
@@ -52,6 +61,10 @@ def demo_scene(width: int, height: int):
     bpy.ops.wm.open_mainfile(filepath=blend)
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = width, height, 100
+    scene.render.use_border = True
+    x0, x1, y0, y1 = window  # half a pixel in, so that Blender's rounding down lands on these pixels
+    (scene.render.border_min_x, scene.render.border_max_x, scene.render.border_min_y,
+     scene.render.border_max_y) = ((x0 + 0.5) / width, (x1 + 0.5) / width, (y0 + 0.5) / height, (y1 + 0.5) / height)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     sync = importlib.import_module(f"{addon.__name__}.addon.sync")
     synced = sync.SceneSync().sync(depsgraph)
@@ -66,8 +79,9 @@ def shown(rgba: np.ndarray) -> np.ndarray:
 
 def main() -> int:
     quick, out = bench_arguments(__doc__, "64x36, a 128-spp reference: a smoke run")
-    width, height, reference_spp = (64, 36, 128) if quick else (128, 72, 1024)
-    scene, camera, settings = demo_scene(width, height)
+    window, reference_spp = (QUICK_WINDOW, 128) if quick else (WINDOW, 1024)
+    scene, camera, settings = demo_scene(*FRAME, window)
+    width, height = camera.width, camera.height
     settings.pop("spp")
 
     def render(spp, **overrides):
@@ -75,7 +89,8 @@ def main() -> int:
         image = sr.render(scene, camera, spp=spp, **{**settings, **overrides})
         return image, time.perf_counter() - start
 
-    reference, reference_seconds = render(reference_spp)
+    # Another seed: the reference's first samples are not the 16-spp renders' own.
+    reference, reference_seconds = render(reference_spp, seed=settings.get("seed", 0) + 1)
     before, before_seconds = render(16, **NO_REMEDIES)
     after, after_seconds = render(16)
     start = time.perf_counter()
@@ -99,18 +114,21 @@ def main() -> int:
 
     columns = ["image", "spp", "psnr_db", "speckles", "seconds"]
     table = format_table(rows, columns)
-    print(f"demo frame {width}x{height} against {reference_spp} spp ({reference_seconds:.0f} s):\n{table}")
+    print(f"demo frame {FRAME[0]}x{FRAME[1]}, a {width}x{height} window, against {reference_spp} spp "
+          f"({reference_seconds:.0f} s):\n{table}")
     print(f"denoised vs noisy: {gain:+.2f} dB (floor +{DENOISE_FLOOR_DB}); splat-only view denoised vs not: "
           f"{splat_db:.1f} dB (floor {SPLAT_ONLY_FLOOR_DB})")
-    results = {"machine": machine_info(("splatray", "numpy", "pyoidn")), "width": width, "height": height,
+    results = {"machine": machine_info(("splatray", "numpy", "pyoidn")), "frame": FRAME, "window": window,
+               "width": width, "height": height,
                "reference_spp": reference_spp, "reference_seconds": reference_seconds, "rows": rows,
                "denoise_gain_db": gain, "splat_only_db": splat_db,
                "floors": {"denoise_gain_db": DENOISE_FLOOR_DB, "splat_only_db": SPLAT_ONLY_FLOOR_DB},
                "floors_met": bool(gain >= DENOISE_FLOOR_DB and splat_db >= SPLAT_ONLY_FLOOR_DB)}
     write_json(out / "bench_denoise.json", results)
     (out / "bench_denoise.md").write_text(
-        f"# Fireflies and the denoiser (bench/bench_denoise.py)\n\nThe demo frame at {width}x{height}, 16 spp, "
-        f"against {reference_spp} spp with the defaults ({reference_seconds:.0f} s). PSNR of the displayed image "
+        f"# Fireflies and the denoiser (bench/bench_denoise.py)\n\nThe demo frame at {FRAME[0]}x{FRAME[1]}, its "
+        f"{width}x{height} window around the glass sphere (pixels x {window[0]}..{window[1]}, y {window[2]}.."
+        f"{window[3]} from the bottom), 16 spp, against {reference_spp} spp with the defaults ({reference_seconds:.0f} s). PSNR of the displayed image "
         f"(sRGB); speckles: pixels more than {SPECKLE} off.\n\n{format_table(rows, columns, markdown=True)}\n\n"
         f"Denoised vs noisy: {gain:+.2f} dB (floor +{DENOISE_FLOOR_DB}). Splat-only view (the seal, 160x120, "
         f"16 spp) denoised vs not: {splat_db:.1f} dB (floor {SPLAT_ONLY_FLOOR_DB}).\n\n"

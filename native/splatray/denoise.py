@@ -33,7 +33,8 @@ class DenoiseSettings:
 
 def required_outputs(settings: DenoiseSettings) -> tuple[str, ...]:
     """The render outputs (splatray.render OUTPUTS) that denoise() reads with these settings."""
-    guides = {"RGB": (), "RGB_ALBEDO": ("albedo",), "RGB_ALBEDO_NORMAL": ("albedo", "normal")}
+    guides = {"RGB": (), "RGB_ALBEDO": ("denoising_albedo",),
+              "RGB_ALBEDO_NORMAL": ("denoising_albedo", "denoising_normal")}
     return ("rgba", "surface_coverage") + guides[settings.input_passes]
 
 
@@ -53,9 +54,9 @@ def denoise(image, settings: DenoiseSettings = DenoiseSettings()) -> np.ndarray:
 
     albedo = normal = None
     if settings.input_passes != "RGB":
-        albedo = np.ascontiguousarray(np.clip(image.albedo, 0, 1), np.float32)
+        albedo = np.ascontiguousarray(np.clip(image.denoising_albedo, 0, 1), np.float32)
     if settings.input_passes == "RGB_ALBEDO_NORMAL":
-        normal = np.ascontiguousarray(image.normal, np.float32)
+        normal = np.ascontiguousarray(image.denoising_normal, np.float32)
     quality = settings.quality.lower()
     if settings.prefilter == "ACCURATE":
         # Cycles' Accurate: the guides are denoised on their own first, then taken as clean.

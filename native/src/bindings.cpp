@@ -205,6 +205,7 @@ NB_MODULE(_core, m) {
             nb::gil_scoped_release release;
             s.prepare(BoundSettings{alpha_min, bound_scale});
         }, "alpha_min"_a, "bound_scale"_a, "Builds the BVH unless it is current for these bounds.")
+        .def_prop_rw("quick_build", &Scene::quick_build, &Scene::set_quick_build)
         .def_prop_ro("material_count", &Scene::material_count)
         .def_prop_ro("gaussian_count", &Scene::gaussian_count)
         .def_prop_ro("instance_count", &Scene::instance_count)

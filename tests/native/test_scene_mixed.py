@@ -210,7 +210,8 @@ def test_splats_through_a_glass_pane(seal):
 
 def test_mixed_scene_with_floor_mirror_and_glass_sphere(seal):
     """The seal on a mesh floor beside a mirror and a glass sphere, lit by a sun and the sky: finite, the same
-    image for the same seed, and the splats are seen through the glass sphere (it changes when they go)."""
+    image for the same seed, and for a BVH built quickly (Scene's quick_build, as training's), and the splats are
+    seen through the glass sphere (it changes when they go)."""
     lower, upper = bounds(seal, RDF_TO_BLENDER)
     floor = plane((0, 0, -0.62), 10.0)
     sphere = uv_sphere((1.0, -2.0, 0.1), 0.6, 48, 24)
@@ -218,8 +219,8 @@ def test_mixed_scene_with_floor_mirror_and_glass_sphere(seal):
     mirror_m[:3, 0], mirror_m[:3, 1], mirror_m[:3, 2], mirror_m[:3, 3] = (0, -1, 0), (0, 0, 1), (-1, 0, 0), \
         (upper[0] + 0.5, 0.0, 0.6)
 
-    def build(with_cloud: bool) -> sr.Scene:
-        scene = sr.Scene()
+    def build(with_cloud: bool, quick_build: bool = False) -> sr.Scene:
+        scene = sr.Scene(quick_build=quick_build)
         scene.add_material(sr.Material())
         if with_cloud:
             scene.add_cloud(seal, matrix=RDF_TO_BLENDER)
@@ -236,6 +237,8 @@ def test_mixed_scene_with_floor_mirror_and_glass_sphere(seal):
     b = sr.render(build(True), cam, spp=8, transparent_background=False)
     empty = sr.render(build(False), cam, spp=8, transparent_background=False)
     assert np.isfinite(a.rgba).all() and np.array_equal(a.rgba, b.rgba)
+    quick = sr.render(build(True, quick_build=True), cam, spp=8, transparent_background=False)
+    np.testing.assert_allclose(quick.rgba, a.rgba, atol=1e-5)
     on_sphere, _ = _sphere_pixels(cam, (1.0, -2.0, 0.1), 0.6)
     assert on_sphere.sum() > 30
     change = np.abs(a.rgba[on_sphere] - empty.rgba[on_sphere])[:, :3].mean()

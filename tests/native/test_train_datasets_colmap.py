@@ -545,6 +545,17 @@ def test_opacity_reset_never_fires_in_the_last_iterations(lego, iterations, iter
     _check_reset(trainer, resets)
 
 
+@pytest.mark.parametrize("densify_until, resets", [(3500, False), (4000, True)])
+def test_opacity_reset_needs_density_control_after_it(lego, densify_until, resets):
+    """A reset is for pruning what stays transparent: at iteration 3000 it fires only if density control runs
+    for another opacity_reset_recovery (1000) iterations (the 20-minute lego run gained 1 dB without the reset
+    that came 500 iterations before density control ended)."""
+    trainer = _opacity_after_control(lego[0], 3000, iterations=7000, densify_until=densify_until,
+                                     opacity_reset_interval=3000)
+    trainer.control_density()
+    _check_reset(trainer, resets)
+
+
 @pytest.mark.parametrize("seconds, step_seconds, resets", [(10.0, 0.01, True), (95.0, 0.01, False),
                                                            (50.0, 0.1, False), (50.0, None, True)])
 def test_opacity_reset_in_time_limited_runs(lego, seconds, step_seconds, resets):

@@ -48,7 +48,7 @@ class DifferentiableRender:
                 or self.settings.sh_view != "ray" or not self.settings.transparent_background):
             raise ValueError(f"training renders with one of {DIFFERENTIABLE_METHODS}, one ray per pixel centre, "
                              "sh_view 'ray' and a transparent background")
-        self.scene = Scene()
+        self.scene = Scene(quick_build=True)  # rebuilt for every step's parameters
         # The backward pass indexes gradients by the engine's hit indices: the parameters' own order is kept. The
         # loss compares the composite itself with the photos, in their own encoding: no colour conversion.
         self.scene.add_cloud(parameters.to_cloud(), spatial_order=False, color_space="linear")

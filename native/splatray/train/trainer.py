@@ -79,7 +79,9 @@ class TrainConfig:
     prune_max_scale: float = 0.1
     opacity_reset_interval: int = 3000
     opacity_reset_value: float = 0.01
-    opacity_reset_recovery: int = 1000  # a reset fires only with at least this many iterations left to recover
+    # A reset fires only while density control has at least this many iterations left: the opacities recover and
+    # pruning removes the Gaussians that stay transparent, which is what the reset is for.
+    opacity_reset_recovery: int = 1000
     budget: int = 60_000               # most Gaussians (lego_200 needs no more: docs/training.md)
     checkpoint_interval: int = 500
     threads: int = 0
@@ -399,8 +401,13 @@ class Trainer:
         """Density control runs to iteration densify_until, and in a time-limited run to the same share of its
         time (half of it by default)."""
         c = self.config
-        in_time = not c.max_seconds or self.seconds <= c.max_seconds * min(1.0, c.densify_until / c.iterations)
+        in_time = not c.max_seconds or self.seconds <= self.density_control_seconds()
         return self.iteration <= c.densify_until and in_time
+
+    def density_control_seconds(self) -> float:
+        """In a time-limited run, the training time until which density control runs."""
+        c = self.config
+        return c.max_seconds * min(1.0, c.densify_until / c.iterations)
 
     def densify_started(self) -> bool:
         """From iteration densify_from, or in a time-limited run from the same share of its time, whichever comes
@@ -422,21 +429,22 @@ class Trainer:
             self.statistics.reset(len(self.parameters))
             self.reorder()
         if (i % c.opacity_reset_interval == 0 and self.densifying()
-                and self.iterations_left() >= c.opacity_reset_recovery):
+                and self.density_control_left() >= c.opacity_reset_recovery):
             reset_opacities(self.parameters, c.opacity_reset_value)
             # Dense Gaussians' logit gradients are large under the volume method (dτ/dlogit = o): without a
             # restart their second moments would shrink the steps that recover the opacities for ~1000 iterations.
             self.adam.restart("opacity_logits")
 
-    def iterations_left(self) -> float:
-        """Iterations still to run: to the iteration limit, and in a time-limited run also an estimate of how
-        many fit in the time left at the recent step time (steps slow down as Gaussians are added)."""
+    def density_control_left(self) -> float:
+        """Iterations density control still runs: to densify_until (or the iteration limit), and in a time-limited
+        run also an estimate of how many fit in its share of the time (densifying) at the recent step time
+        (steps slow down as Gaussians are added)."""
         c = self.config
-        left = float(c.iterations - self.iteration)
+        left = float(min(c.densify_until, c.iterations) - self.iteration)
         if c.max_seconds is not None:
             rate = self.step_seconds if self.step_seconds else self.seconds / max(self.iteration, 1)
             if rate > 0:
-                left = min(left, max(0.0, c.max_seconds - self.seconds) / rate)
+                left = min(left, max(0.0, self.density_control_seconds() - self.seconds) / rate)
         return left
 
     def reorder(self) -> None:

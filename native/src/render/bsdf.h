@@ -36,6 +36,12 @@ public:
     }
     // Whether light sampling can contribute: some lobe is not a perfect mirror or refraction.
     bool has_non_delta_lobes() const { return !all_delta_; }
+    // Cycles' test for its denoising guides: at most a quarter of the weight is in lobes rougher than a near-mirror
+    // (GGX alpha 0.075^2), so the guides are taken from what the surface reflects or refracts.
+    bool mostly_specular() const {
+        const float rough = weights_[0] + (alpha_ > kSpecularAlpha ? weights_[1] + weights_[2] : 0.0f);
+        return rough <= 0.25f;  // the weights sum to 1
+    }
     Vec3 albedo() const { return base_color_; }
 
 private:
@@ -47,6 +53,8 @@ private:
     Vec3 transmission_tint() const {
         return Vec3(std::sqrt(base_color_.x), std::sqrt(base_color_.y), std::sqrt(base_color_.z));
     }
+
+    static constexpr float kSpecularAlpha = 0.075f * 0.075f;
 
     Vec3 base_color_;
     Vec3 n_, t_, b_;

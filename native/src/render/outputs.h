@@ -18,7 +18,10 @@ enum class Reduction { mean, sum, weighted_mean };
     X(depth, 1, weighted_mean, "alpha-weighted distance along the camera ray, inf where empty")                   \
     X(hits, 1, sum, "Gaussians composited on the camera rays, summed over samples")                               \
     X(normal, 3, mean, "shading normal of the first surface (0 where none)")                                      \
-    X(albedo, 3, mean, "colour of the first visible matter, Gaussians and surfaces")                              \
+    X(denoising_albedo, 3, mean, "the denoiser's albedo guide: colour of the first visible matter, Gaussians and "  \
+                                 "rough surfaces, seen past mirror-like ones")                                    \
+    X(denoising_normal, 3, mean, "the denoiser's normal guide: shading normal of the first rough surface, seen "   \
+                                 "past mirror-like ones (0 where none)")                                          \
     X(samples, 1, sum, "samples taken (adaptive sampling stops some pixels early)")                               \
     X(gaussian_alpha, 1, mean, "the Gaussians' alpha in front of the first surface (a matte of the splats)")      \
     X(surface_coverage, 1, mean, "the share of camera rays that reach an opaque surface (a matte of the meshes)")

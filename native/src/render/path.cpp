@@ -213,6 +213,10 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
     GaussianSegment segment = first;
     Vec3 throughput(1, 1, 1);
     bool camera = true;         // still on the camera ray (transparent surfaces keep it so)
+    // The denoising guides are taken past mirror-like bounces, at the first rough surface, as Cycles' are: the
+    // denoiser then knows what a mirror or glass shows for detail, not noise.
+    bool guides = true;
+    Vec3 guide_throughput(1, 1, 1);
     bool last_delta = true;     // the last bounce could not have been found by light sampling
     float last_pdf = 0;
     int bounces = 0, diffuse = 0, glossy = 0, transmission = 0, transparent = 0;
@@ -237,7 +241,10 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             out.gaussian_alpha += covered;
             out.depth_sum += segment.depth_sum;
             out.depth_weight += 1 - segment.transmittance;
-            out.albedo += gaussians;
+        }
+        if (guides) {
+            out.denoising_albedo += guide_throughput * gaussians;
+            guide_throughput *= segment.transmittance;
         }
         // A camera ray that the Gaussians saturate never learns of the surface behind them: ask the meshes alone,
         // for the mesh matte.
@@ -272,7 +279,6 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             out.depth_sum += visible * segment.surface.t;
             out.depth_weight += visible;
             out.normal = si.ns;
-            out.albedo += si.base_color * visible;
         }
         if (passes_through) {
             if (++transparent > settings.transparent_bounces) break;
@@ -286,6 +292,12 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
         gather(throughput * material.emission, bounces - 1);
 
         Bsdf bsdf(material, si.base_color, si.ns, si.entering);
+        const bool follow_guides = guides && bsdf.mostly_specular();
+        if (guides && !follow_guides) {
+            out.denoising_albedo += guide_throughput * si.base_color;
+            out.denoising_normal = si.ns;
+            guides = false;
+        }
         // Filter Glossy (as Cycles): past blurry bounces, sharp glossy lobes are roughened, so that light sampling
         // finds the lights they would only meet by chance.
         if (settings.blur_glossy > 0) {
@@ -310,6 +322,7 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
         // half of the multiple importance sampling that light sampling at this surface relies on (as Cycles).
         emission_only = bounces > settings.max_bounces || ++lobe_bounces > lobe_limit;
         throughput *= bs.weight;
+        if (follow_guides) guide_throughput *= bs.weight;
         if (!emission_only && bounces > settings.russian_roulette_after) {
             const float survive = std::min(1.0f, std::max({throughput.x, throughput.y, throughput.z}));
             if (!(sampler.next() < survive)) break;

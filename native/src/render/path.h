@@ -15,7 +15,8 @@ struct PathSample {
     float gaussian_alpha = 0;    // the Gaussians' alpha in front of the first surface (a matte of the splats)
     float surface_coverage = 0;  // 1 where the camera ray reaches an opaque surface (a matte of the meshes)
     float depth_sum = 0, depth_weight = 0;  // weighted distance along the camera ray
-    Vec3 normal, albedo;                    // first surface (normal) and first visible matter (albedo)
+    Vec3 normal;                            // of the first surface
+    Vec3 denoising_albedo, denoising_normal;  // the denoiser's guides (outputs.h)
     uint32_t composited = 0, traversals = 0;
 
     // This sample's value of `output`: its channels, then a weighted mean's weight (outputs.h).
@@ -25,7 +26,12 @@ struct PathSample {
             case Output::depth: v[0] = depth_sum, v[1] = depth_weight; return;
             case Output::hits: v[0] = float(composited); return;
             case Output::normal: v[0] = normal.x, v[1] = normal.y, v[2] = normal.z; return;
-            case Output::albedo: v[0] = albedo.x, v[1] = albedo.y, v[2] = albedo.z; return;
+            case Output::denoising_albedo:
+                v[0] = denoising_albedo.x, v[1] = denoising_albedo.y, v[2] = denoising_albedo.z;
+                return;
+            case Output::denoising_normal:
+                v[0] = denoising_normal.x, v[1] = denoising_normal.y, v[2] = denoising_normal.z;
+                return;
             case Output::samples: v[0] = 1; return;
             case Output::gaussian_alpha: v[0] = gaussian_alpha; return;
             case Output::surface_coverage: v[0] = surface_coverage; return;

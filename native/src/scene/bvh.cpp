@@ -319,6 +319,7 @@ struct Bvh::Impl {
     std::vector<RTCScene> prototypes;
     std::vector<std::unique_ptr<CloudGeometry>> clouds;
     std::vector<unsigned> surface_ids;  // per instance: its geometry id in `surfaces`, or kInvalidId
+    RTCBuildQuality prototype_quality = RTC_BUILD_QUALITY_HIGH;
     // The top scene holds only instances, attached in order, so Embree's geometry ids are the instance ids.
 
     void check(const char* what) const {
@@ -329,7 +330,7 @@ struct Bvh::Impl {
 
     uint32_t add_prototype(RTCGeometry geometry) {
         RTCScene scene = rtcNewScene(device);
-        rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_HIGH);
+        rtcSetSceneBuildQuality(scene, prototype_quality);
         // Watertight triangle tests: without it rays slip through shared edges.
         rtcSetSceneFlags(scene, RTC_SCENE_FLAG_ROBUST);
         rtcAttachGeometry(scene, geometry);
@@ -341,8 +342,9 @@ struct Bvh::Impl {
     }
 };
 
-Bvh::Bvh() : impl_(new Impl) {
+Bvh::Bvh(bool quick_build) : impl_(new Impl) {
     impl_->device = shared_device();
+    if (quick_build) impl_->prototype_quality = RTC_BUILD_QUALITY_LOW;
     impl_->top = rtcNewScene(impl_->device);
     impl_->surfaces = rtcNewScene(impl_->device);
 }

@@ -107,7 +107,9 @@ private:
 
 class Bvh {
 public:
-    Bvh();
+    // quick_build: Embree's fast build (a Morton-code BVH) in place of its best, for a BVH traced only briefly
+    // before it is rebuilt (a training step's).
+    explicit Bvh(bool quick_build = false);
     ~Bvh();
     Bvh(const Bvh&) = delete;
     Bvh& operator=(const Bvh&) = delete;

@@ -118,7 +118,7 @@ void Scene::prepare(const BoundSettings& bounds) {
             if (i.lit) compute_light_factors(i);
         return;
     }
-    auto bvh = std::make_unique<Bvh>();
+    auto bvh = std::make_unique<Bvh>(quick_build_);
     std::vector<uint32_t> cloud_prototypes, mesh_prototypes;
     for (const auto& c : clouds_) cloud_prototypes.push_back(bvh->add_cloud_prototype(*c, bounds.alpha_min, bounds.bound_scale));
     for (const auto& m : meshes_)

@@ -55,6 +55,9 @@ public:
     // Builds the BVH unless it is current for these bounds.
     void prepare(const BoundSettings& bounds);
     bool prepared_for(const BoundSettings& bounds) const { return bvh_ && built_for_ == bounds && !moved_; }
+    // The next BVH built fast rather than well (Bvh's quick_build).
+    void set_quick_build(bool quick) { quick_build_ = quick; }
+    bool quick_build() const { return quick_build_; }
     const Bvh& bvh() const { return *bvh_; }
 
     uint32_t add_material(const Material& material) { materials_.push_back(material); return uint32_t(materials_.size() - 1); }
@@ -104,6 +107,7 @@ private:
     Material default_material_;
     std::unique_ptr<Bvh> bvh_;
     BoundSettings built_for_{-1, -1};
+    bool quick_build_ = false;
     bool moved_ = false;  // instances moved since the BVH's top level was built
 };
 
