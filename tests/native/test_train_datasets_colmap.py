@@ -559,8 +559,8 @@ def test_opacity_reset_needs_density_control_after_it(lego, densify_until, reset
 @pytest.mark.parametrize("seconds, step_seconds, resets", [(10.0, 0.01, True), (95.0, 0.01, False),
                                                            (50.0, 0.1, False), (50.0, None, True)])
 def test_opacity_reset_in_time_limited_runs(lego, seconds, step_seconds, resets):
-    """A 100 s run: a reset needs 1000 iterations' worth of the time left, at the recent step time, or at the
-    average one (50 s over 3000 iterations) before any step was timed."""
+    """A 100 s run that densifies throughout: a reset needs 1000 iterations' worth of the time left, at the recent
+    step time, or at the average one (50 s over 3000 iterations) before any step was timed."""
     trainer = _opacity_after_control(lego[0], 3000 if step_seconds is None else 100, iterations=10 ** 6,
                                      max_seconds=100.0, opacity_reset_interval=100)
     trainer.seconds, trainer.step_seconds = seconds, step_seconds
@@ -600,3 +600,30 @@ def test_train_command_on_a_colmap_model(lego, tmp_path, capsys):
     scores = json.loads((out / "eval.json").read_text())
     assert scores["format"] == "colmap" and scores["iterations"] == 3 and scores["views"] == 2
     assert len(sr.load(out / "point_cloud.ply")) == scores["gaussians"]
+
+
+@pytest.mark.parametrize("ssim_weight", [0.0, 0.2])
+def test_the_gradient_threshold_follows_the_pixels_of_a_step(lego, ssim_weight):
+    """The loss is a mean over a step's pixels: a small Gaussian well inside two patches of a view, 64x64 and
+    96x96, gets gradients in the ratio of their pixels, and density control's threshold follows that ratio."""
+    from splatray.train.patches import crop_camera
+    from splatray.train.trainer import THRESHOLD_PIXELS, isotropic_parameters, pixel_coordinates, scene_frame
+
+    views = lego[0]
+    view = views[0]
+    trainer = Trainer(views, TrainConfig(initial_count=1, isotropy_weight=0.0, ssim_weight=ssim_weight))
+    assert trainer.pixels_per_step() == 96 * 96  # the default patch, on lego's 200x200 views
+    means = scene_frame(views)[0][None]
+    trainer.parameters = isotropic_parameters(means, np.array([0.03]), np.array([[0.9, 0.2, 0.1]]), 3)
+    u, v, visible = pixel_coordinates(view, means)
+    assert visible[0]
+    gradients = {}
+    for size in (64, 96):
+        x0, y0 = int(u[0]) - size // 2, int(v[0]) - size // 2
+        camera = crop_camera(view.camera, x0, y0, size, size)
+        gradients[size] = trainer.gradients(camera, view.image[y0:y0 + size, x0:x0 + size])[2].means[0]
+    assert np.abs(gradients[64]).max() > 0
+    np.testing.assert_allclose(gradients[64] * 64 ** 2, gradients[96] * 96 ** 2, rtol=1e-3)
+    config = trainer.config
+    assert config.density(THRESHOLD_PIXELS).gradient_threshold == config.gradient_threshold
+    assert config.density(96 ** 2).gradient_threshold * 96 ** 2 == pytest.approx(config.gradient_threshold * 64 ** 2)

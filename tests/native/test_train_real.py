@@ -171,7 +171,8 @@ def test_density_control_does_not_depend_on_the_scene_scale(monkeypatch):
     splits and prunes; a threshold absolute in scene units would move hundreds)."""
     import splatray.train.trainer as trainer_module
     from splatray.train.density import apparent_scales, densify_and_prune
-    from test_train_optimizer import synthetic_config, synthetic_views
+    from splatray.train.trainer import THRESHOLD_PIXELS
+    from test_train_optimizer import SIZE, synthetic_config, synthetic_views
 
     views = synthetic_views()
     scaled = []
@@ -179,7 +180,9 @@ def test_density_control_does_not_depend_on_the_scene_scale(monkeypatch):
         matrix = view.camera.matrix.copy()
         matrix[:3, 3] *= 10
         scaled.append(View(view.name, dataclasses.replace(view.camera, matrix=matrix), view.image))
-    config = synthetic_config(iterations=201, densify_from=100, densify_until=200)
+    # The threshold these figures were measured at: 2e-5 on the whole views, before it followed the step's pixels.
+    config = synthetic_config(iterations=201, densify_from=100, densify_until=200,
+                              gradient_threshold=2e-5 * SIZE ** 2 / THRESHOLD_PIXELS)
     small, large = Trainer(views, config), Trainer(scaled, config)
     assert large.extent == pytest.approx(10 * small.extent)
 

@@ -43,6 +43,13 @@ class TrainingDiverged(RuntimeError):
 SH_DC_RATES = {"kbuffer": 2.5e-3, "volume": 5e-3}
 
 
+# The densification statistic is a loss gradient, and the loss a mean over a step's pixels, so the statistic of a
+# Gaussian shrinks as the patches grow: gradient_threshold holds for this many pixels a step and is scaled to the
+# steps' own (the 20-minute lego run: 32.33 dB with 64x64 patches, 2e-5; 33 dB with 96x96 patches and 8.9e-6;
+# docs/training.md).
+THRESHOLD_PIXELS = 64 * 64
+
+
 @dataclass
 class TrainConfig:
     method: str = "kbuffer"             # the render method trained through: kbuffer or volume
@@ -66,14 +73,14 @@ class TrainConfig:
     lr_opacity_logits: float = 0.05
     lr_sh_dc: float | None = None      # None: the method's own, SH_DC_RATES (docs/training.md)
     lr_sh_rest_divisor: float = 20.0
-    patch_size: int = 64                # train on random square patches of the views (0: whole images)
+    patch_size: int = 96                # train on random square patches of the views (0: whole images)
     ssim_weight: float = 0.2
     isotropy_weight: float = 0.1
     isotropy_max_ratio: float = 10.0
     densify_from: int = 300
     densify_until: int = 3500
     densify_interval: int = 100
-    gradient_threshold: float = 2e-5
+    gradient_threshold: float = 2e-5    # for steps of THRESHOLD_PIXELS pixels, scaled to the steps' own
     clone_max_scale: float = 0.01
     prune_opacity: float = 0.005
     prune_max_scale: float = 0.1
@@ -116,9 +123,10 @@ class TrainConfig:
     def render_settings(self) -> RenderSettings:
         return RenderSettings(method=self.method, threads=self.threads, **self.render)
 
-    def density(self) -> DensityConfig:
-        return DensityConfig(self.gradient_threshold, self.clone_max_scale, self.prune_opacity,
-                             self.prune_max_scale, self.budget)
+    def density(self, pixels_per_step: float) -> DensityConfig:
+        """Density control's settings for training steps of `pixels_per_step` pixels each."""
+        threshold = self.gradient_threshold * THRESHOLD_PIXELS / pixels_per_step
+        return DensityConfig(threshold, self.clone_max_scale, self.prune_opacity, self.prune_max_scale, self.budget)
 
 
 @dataclass
@@ -421,8 +429,8 @@ class Trainer:
         c, i = self.config, self.iteration
         if i % c.densify_interval == 0 and self.densify_started() and self.densifying():
             visible = seen_by(self.views, self.parameters.means.astype(np.float64)) > 0
-            change = densify_and_prune(self.parameters, self.statistics, c.density(), self.centre, self.extent,
-                                       visible, self.rng)
+            change = densify_and_prune(self.parameters, self.statistics, c.density(self.pixels_per_step()),
+                                       self.centre, self.extent, visible, self.rng)
             self.parameters = self.parameters.subset(change.kept).concatenated(change.added)
             self.adam.select(change.kept)
             self.adam.extend(len(change.added))
@@ -434,6 +442,12 @@ class Trainer:
             # Dense Gaussians' logit gradients are large under the volume method (dτ/dlogit = o): without a
             # restart their second moments would shrink the steps that recover the opacities for ~1000 iterations.
             self.adam.restart("opacity_logits")
+
+    def pixels_per_step(self) -> float:
+        """The pixels of a training step: a patch (or as much of one as a view holds), else a whole view."""
+        size = self.config.patch_size
+        return float(np.median([min(size, v.camera.width) * min(size, v.camera.height) if size > 0
+                                else v.camera.width * v.camera.height for v in self.views]))
 
     def density_control_left(self) -> float:
         """Iterations density control still runs: to densify_until (or the iteration limit), and in a time-limited
