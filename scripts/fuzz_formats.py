@@ -27,6 +27,7 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 # Each child's address space: enough for every honest small file, far below what a lying count would take.
 MEMORY_LIMIT = 4 << 30
@@ -213,6 +214,8 @@ def long_run(minutes: float, names: list[str], out: Path, seed: int) -> dict:
         for name in names:
             start, totals = time.monotonic(), {"files": 0, "ok": 0, "error": 0, "bad": [], "crashes": []}
             batch = 0
+            bar = tqdm(total=round(minutes * 60), desc=f"fuzz {name}", unit="s",
+                       bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}")
             while time.monotonic() - start < minutes * 60:
                 folder = Path(tmp) / f"{name}_{batch}"
                 paths = mutants(name, seeds[name], 200, rng, folder)
@@ -228,13 +231,24 @@ def long_run(minutes: float, names: list[str], out: Path, seed: int) -> dict:
                     totals["crashes"].append(report["crash"] | {"kept": str(kept)})
                 subprocess.run(["rm", "-rf", str(folder)], check=False)
                 batch += 1
+                _write_report(out, minutes, seed, summary | {name: totals})  # a stopped run keeps its findings
+                bar.update(min(round(time.monotonic() - start), bar.total) - bar.n)
+                bar.set_postfix_str(f"{totals['files']} mutants, {len(totals['bad'])} bad, "
+                                    f"{len(totals['crashes'])} crashes", refresh=True)
+            bar.close()
             totals["seconds"] = round(time.monotonic() - start, 1)
             summary[name] = totals
+            _write_report(out, minutes, seed, summary)
             print(f"{name:16s} {totals['files']:7d} mutants in {totals['seconds']:6.0f} s: {totals['ok']} loaded "
                   f"and rendered, {totals['error']} SplatFileError, {len(totals['bad'])} bad, "
                   f"{len(totals['crashes'])} crashes", flush=True)
-    out.write_text(json.dumps({"minutes_per_format": minutes, "seed": seed, "formats": summary}, indent=1))
     return summary
+
+
+def _write_report(out: Path, minutes: float, seed: int, summary: dict) -> None:
+    partial = out.with_name(out.name + ".tmp")
+    partial.write_text(json.dumps({"minutes_per_format": minutes, "seed": seed, "formats": summary}, indent=1))
+    os.replace(partial, out)
 
 
 SEED_NAMES = ("ply", "ascii.ply", "compressed.ply", "splat", "spz3", "spz", "sog", "meta.json", "glb")

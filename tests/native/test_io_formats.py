@@ -221,6 +221,45 @@ def test_sog_writer_round_trip_within_codebooks(sh3, tmp_path, bundled):
     assert rotation_error_degrees(out.rotations, cloud.rotations).max() < 1.2
 
 
+def _webp_declaring(width: int, height: int) -> bytes:
+    """A small lossless WebP whose header declares width x height pixels (VP8L: 14 bits each, less one)."""
+    from splatray.io.sog import encode_webp
+    data = bytearray(encode_webp(np.zeros((4, 4, 4), np.uint8)))
+    assert data[12:16] == b"VP8L" and data[20] == 0x2F
+    rest = int.from_bytes(data[21:25], "little") & ~((1 << 28) - 1)
+    data[21:25] = (rest | (width - 1) | (height - 1) << 14).to_bytes(4, "little")
+    return bytes(data)
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("image of 14000x14000 pixels", r"image 'means_l\.webp': not a readable WebP image \(Image size \(196000000 pixels\)"),
+    ("encrypted member", r"file 'meta\.json': .*encrypted"),
+    ("zip version 14.8", r"zip container: zip file version 14\.8"),
+])
+def test_sog_archive_damage_names_the_file_and_member(sh3, tmp_path, damage, message):
+    """Found by an hour of fuzzing: what zipfile and Pillow raise for these is neither ValueError nor OSError."""
+    good = tmp_path / "good.sog"
+    save(sh3.subset(np.arange(64)), good)
+    broken = tmp_path / "broken.sog"
+    with zipfile.ZipFile(good) as source, zipfile.ZipFile(broken, "w") as archive:
+        for info in source.infolist():
+            data = source.read(info)
+            if damage.startswith("image") and info.filename == "means_l.webp":
+                data = _webp_declaring(14000, 14000)  # over Pillow's decompression-bomb cap (179M pixels)
+            elif damage.startswith("zip version"):
+                info.extract_version = 148
+            archive.writestr(info, data)
+    if damage == "encrypted member":  # zipfile writes no encrypted member: set the flag in meta.json's entry
+        data = bytearray(broken.read_bytes())
+        entry = data.find(b"PK\x01\x02")  # the central directory's entries
+        while data[entry + 46:entry + 55] != b"meta.json":
+            entry = data.find(b"PK\x01\x02", entry + 1)
+        data[entry + 8] |= 0x1  # general purpose bit 0: encrypted
+        broken.write_bytes(bytes(data))
+    with pytest.raises(SplatFileError, match=r"broken\.sog: .*(" + message + ")"):
+        load(broken)
+
+
 def test_sog_palette_for_more_gaussians_than_labels():
     from splatray.io.sog import sh_palette
     rng = np.random.default_rng(1)

@@ -41,8 +41,11 @@ VERSIONS = (1, 2)
 WRITTEN_VERSION = 2
 PALETTE_ROW = 64
 MAX_PALETTE = 1 << 16  # labels are 16 bits
-# Images larger than this many pixels are refused before decoding (16384^2: a quarter of a billion Gaussians).
+# The most Gaussians a SOG holds: one per pixel, and a WebP image is at most 16384^2 pixels.
 MAX_PIXELS = 1 << 28
+# What zipfile raises for a damaged archive: NotImplementedError for an unsupported version or compression,
+# RuntimeError for an encrypted member.
+_ZIP_ERRORS = (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError, RuntimeError)
 _SQRT2 = math.sqrt(2.0)
 _QUAT_MODE = 252
 
@@ -65,7 +68,7 @@ def read_sog(path, source: str) -> GaussianCloud:
                        source)
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as error:
+    except _ZIP_ERRORS as error:
         raise SplatFileError(source, f"zip container: {error}") from None
     with archive:
         def member(name: str) -> bytes:
@@ -73,7 +76,7 @@ def read_sog(path, source: str) -> GaussianCloud:
                 return archive.read(name)
             except KeyError:
                 raise SplatFileError(source, f"file '{name}' named in meta.json is not in the archive") from None
-            except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError) as error:
+            except _ZIP_ERRORS as error:
                 raise SplatFileError(source, f"file '{name}': {error}") from None
         return _decode(_read_meta(member(META), source), member, source)
 
@@ -248,14 +251,13 @@ def decode_webp(data: bytes, what: str, source: str) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
     try:
+        # Pillow refuses, before decoding, an image of more than twice Image.MAX_IMAGE_PIXELS (179M by default).
         with Image.open(io.BytesIO(data)) as picture:
             if picture.format != "WEBP":
                 raise SplatFileError(source, f"{what}: a {picture.format} image, expected WebP")
-            if picture.width * picture.height > MAX_PIXELS:
-                raise SplatFileError(source, f"{what}: {picture.width}x{picture.height} pixels is more than "
-                                             f"{MAX_PIXELS}")
             return np.asarray(picture.convert("RGBA"))
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError) as error:
+    except (UnidentifiedImageError, Image.DecompressionBombError, OSError, ValueError, SyntaxError,
+            EOFError) as error:
         if isinstance(error, SplatFileError):
             raise
         raise SplatFileError(source, f"{what}: not a readable WebP image ({error})") from None
