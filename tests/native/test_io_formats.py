@@ -235,9 +235,11 @@ def _webp_declaring(width: int, height: int) -> bytes:
     ("image of 14000x14000 pixels", r"image 'means_l\.webp': not a readable WebP image \(Image size \(196000000 pixels\)"),
     ("encrypted member", r"file 'meta\.json': .*encrypted"),
     ("zip version 14.8", r"zip container: zip file version 14\.8"),
+    ("deflated member that does not inflate", r"file 'meta\.json': Error -3 while decompressing data"),
+    ("lzma member that does not decompress", r"file 'meta\.json': Invalid or unsupported options"),
 ])
 def test_sog_archive_damage_names_the_file_and_member(sh3, tmp_path, damage, message):
-    """Found by an hour of fuzzing: what zipfile and Pillow raise for these is neither ValueError nor OSError."""
+    """Found by an hour of fuzzing: what zipfile, zlib, lzma and Pillow raise here is neither ValueError nor OSError."""
     good = tmp_path / "good.sog"
     save(sh3.subset(np.arange(64)), good)
     broken = tmp_path / "broken.sog"
@@ -248,7 +250,16 @@ def test_sog_archive_damage_names_the_file_and_member(sh3, tmp_path, damage, mes
                 data = _webp_declaring(14000, 14000)  # over Pillow's decompression-bomb cap (179M pixels)
             elif damage.startswith("zip version"):
                 info.extract_version = 148
+            elif damage.endswith("compress") or damage.endswith("inflate"):
+                info.compress_type = zipfile.ZIP_DEFLATED if damage.startswith("deflated") else zipfile.ZIP_LZMA
             archive.writestr(info, data)
+    if damage.endswith("compress") or damage.endswith("inflate"):  # garble meta.json's compressed bytes
+        with zipfile.ZipFile(broken) as archive:
+            info = archive.getinfo("meta.json")
+        data = bytearray(broken.read_bytes())
+        start = info.header_offset + 30 + len(info.filename) + len(info.extra)
+        data[start + 4:start + info.compress_size] = b"\xff" * (info.compress_size - 4)
+        broken.write_bytes(bytes(data))
     if damage == "encrypted member":  # zipfile writes no encrypted member: set the flag in meta.json's entry
         data = bytearray(broken.read_bytes())
         entry = data.find(b"PK\x01\x02")  # the central directory's entries

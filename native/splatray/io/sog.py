@@ -22,9 +22,11 @@ from __future__ import annotations
 
 import io
 import json
+import lzma
 import math
 import os
 import zipfile
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -44,8 +46,9 @@ MAX_PALETTE = 1 << 16  # labels are 16 bits
 # The most Gaussians a SOG holds: one per pixel, and a WebP image is at most 16384^2 pixels.
 MAX_PIXELS = 1 << 28
 # What zipfile raises for a damaged archive: NotImplementedError for an unsupported version or compression,
-# RuntimeError for an encrypted member.
-_ZIP_ERRORS = (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError, RuntimeError)
+# RuntimeError for an encrypted member, zlib's and lzma's errors for a member that does not decompress.
+_ZIP_ERRORS = (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError, RuntimeError, zlib.error,
+               lzma.LZMAError)
 _SQRT2 = math.sqrt(2.0)
 _QUAT_MODE = 252
 
