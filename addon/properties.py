@@ -7,6 +7,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from splatray.settings import SETTINGS, Setting
+from splatray.train.trainer import TrainConfig
 
 from .gaussian_object import AXES_ITEMS
 
@@ -160,14 +161,15 @@ class SplatrayPointCloudSettings(bpy.types.PropertyGroup):
 class SplatrayOptimizeSettings(bpy.types.PropertyGroup):
     """What the Optimize panel passes to splatray.optimize (the operator's own properties say what each does)."""
 
-    data: StringProperty(name="Dataset", subtype="DIR_PATH",
-                         description="NeRF-synthetic, instant-ngp (transforms.json) or COLMAP (sparse/0/) folder")
+    data: StringProperty(name="Dataset", subtype="FILE_PATH",
+                         description="NeRF-synthetic, instant-ngp (transforms.json) or COLMAP (sparse/0/) folder; "
+                                     "or a folder of photos, or a video (COLMAP solves their poses first)")
     out: StringProperty(name="Output", subtype="DIR_PATH",
                         description="Folder for the checkpoint, the PLY and eval.json (empty: beside the .blend)")
-    iterations: IntProperty(name="Iterations", default=7000, min=1)
+    iterations: IntProperty(name="Iterations", default=TrainConfig.iterations, min=1)
     max_minutes: FloatProperty(name="Time Limit (min)", default=0.0, min=0.0, description="0: no limit")
-    budget: IntProperty(name="Gaussian Budget", default=100_000, min=1)
-    sh_degree: IntProperty(name="SH Degree", default=3, min=0, max=3)
+    budget: IntProperty(name="Gaussian Budget", default=TrainConfig.budget, min=1)
+    sh_degree: IntProperty(name="SH Degree", default=TrainConfig.sh_degree, min=0, max=3)
     resume: BoolProperty(name="Resume", default=False, description="Continue from the output's checkpoint")
 
 

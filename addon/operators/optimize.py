@@ -7,6 +7,9 @@ extension installed. Blender is never blocked: a reader thread collects the chil
 bpy.app.timers function (`tick`) parses them every TICK seconds, updates the job's progress (drawn by the
 Optimize panel) and, when the run ends, imports OUT/point_cloud.ply as a Gaussian object with the importer's
 own code (in the dataset's axes: NeRF-synthetic and instant-ngp worlds are Blender's, COLMAP's is converted).
+A capture without poses (a folder of photos, a video) is solved by the trainer first (COLMAP, with progress per
+stage); its cameras then come in too, as Blender camera objects in a collection of their own.
+File > Import > Photos as Gaussian Splats starts the same job from a file browser.
 
 Cancel (`splatray.optimize_cancel`) sends SIGTERM: the trainer finishes its step, writes its checkpoint and exits
 (a later run with Resume continues); a child that has not exited KILL_AFTER seconds later is killed and any
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import math
 import os
 import queue
 import subprocess
@@ -30,7 +34,11 @@ import time
 from pathlib import Path
 
 import bpy
+import numpy as np
 from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+from splatray.train.trainer import TrainConfig
 
 from .. import gaussian_object as go
 
@@ -79,9 +87,12 @@ class OptimizeJob:
         self.command = splatray_command(data, out, options)
         self.state, self.stage, self.error = "RUNNING", "starting", ""
         self.progress, self.iteration, self.iterations = 0.0, 0, 0
+        self.done = self.total = 0  # of the solve's stage in progress
         self.psnr = self.loss = None
         self.gaussians, self.axes, self.ply = 0, "BLENDER", None
+        self.cameras: str | None = None   # the solved capture's COLMAP folder, whose cameras are imported
         self.object_name: str | None = None
+        self.camera_names: list[str] = []
         self.log: list[str] = []
         self.reported = False  # the outcome was printed
         self.started = time.monotonic()
@@ -132,8 +143,12 @@ class OptimizeJob:
             self.stage = event.get("stage", self.stage)
             if self.stage in ("saving", "evaluating"):
                 self.progress = 1.0
+        elif kind == "progress":  # a stage of the solve: frames, images, features, matching, mapping, ...
+            self.stage, self.done, self.total = event.get("stage", self.stage), event.get("done", 0), event.get("total", 0)
+            self.progress = self.done / max(self.total, 1)
         elif kind == "done":
             self.ply, self.axes, self.stage = event.get("ply"), event.get("axes", self.axes), "done"
+            self.cameras = event.get("cameras")
             self.psnr, self.gaussians = event.get("psnr", self.psnr), event.get("gaussians", self.gaussians)
 
     # --- control ----------------------------------------------------------------------------------------
@@ -182,6 +197,9 @@ class OptimizeJob:
             if self.import_result:
                 try:
                     self.object_name = import_trained_ply(self.ply, self.axes, self.name, self.scene_name).name
+                    if self.cameras:
+                        self.camera_names = [c.name for c in import_colmap_cameras(self.cameras, self.name,
+                                                                                    self.scene_name)]
                 except (ValueError, OSError) as error:
                     self.state, self.error = "FAILED", f"the result could not be imported: {error}"
         else:
@@ -214,6 +232,8 @@ class OptimizeJob:
         if self.stage == "training" and self.iterations:
             text = f"Iteration {self.iteration:,} / {self.iterations:,}, {self.gaussians:,} Gaussians"
             return text + (f", PSNR {self.psnr:.1f} dB" if self.psnr is not None else "")
+        if self.total > 1:
+            return f"{self.stage.capitalize()} {self.done:,} / {self.total:,}"
         return self.stage.capitalize() + "..."
 
 
@@ -238,6 +258,39 @@ def import_trained_ply(ply: str, axes: str, name: str, scene_name: str):
             return obj
         view_layer.objects.active = obj
     return obj
+
+
+def import_colmap_cameras(folder: str, name: str, scene_name: str) -> list:
+    """The cameras of the COLMAP dataset `folder` as Blender camera objects (ideal pinholes: the focal length,
+    principal point as lens shift; the lens's distortion left out), in a new collection "<name> cameras", in
+    Blender's axes as the imported cloud is."""
+    from mathutils import Matrix
+    from splatray.datasets.colmap import camera_to_world, colmap_model_folder, lens_of, read_model
+    from splatray.transform import RDF_TO_BLENDER
+
+    model = colmap_model_folder(Path(folder))
+    if model is None:
+        raise ValueError(f"{folder}: no COLMAP model to take the cameras from")
+    cameras, images, _, _, files = read_model(model)
+    scene = bpy.data.scenes.get(scene_name) or bpy.context.scene
+    collection = bpy.data.collections.new(f"{name} cameras")
+    scene.collection.children.link(collection)
+    objects = []
+    for image in sorted(images, key=lambda record: record.name):
+        lens = lens_of(cameras[image.camera_id], files["cameras"])
+        data = bpy.data.cameras.new(image.name)
+        side = max(lens.width, lens.height)
+        data.sensor_fit = "AUTO"  # the sensor spans the larger image side
+        data.lens_unit = "FOV"
+        data.angle = 2 * math.atan(side / (2 * (lens.fx if lens.width >= lens.height else lens.fy)))
+        data.shift_x, data.shift_y = (lens.width / 2 - lens.cx) / side, (lens.cy - lens.height / 2) / side
+        obj = bpy.data.objects.new(image.name, data)
+        obj.matrix_world = Matrix((np.asarray(RDF_TO_BLENDER) @ camera_to_world(image)).tolist())
+        collection.objects.link(obj)
+        objects.append(obj)
+    if scene.camera is None and objects:
+        scene.camera = objects[0]
+    return objects
 
 
 # --- the one job, and the timer that drives it ----------------------------------------------------------------
@@ -287,50 +340,38 @@ def default_output(data: str) -> str:
     return str(Path(tempfile.gettempdir()) / "splatray" / name)
 
 
-class SPLATRAY_OT_optimize(bpy.types.Operator):
-    """Train a Gaussian scene from a dataset folder (NeRF-synthetic, instant-ngp or COLMAP) in the background,
-    and import the result as a Gaussian object when it finishes"""
+class _TrainingOptions:
+    """The trainer's options the operators offer (defaults: TrainConfig's) and the job they start."""
 
-    bl_idname = "splatray.optimize"
-    bl_label = "Optimize Gaussians"
-    bl_options = {"REGISTER"}
-
-    data: StringProperty(name="Dataset", subtype="DIR_PATH",
-                         description="NeRF-synthetic (transforms_train.json), instant-ngp (transforms.json) or "
-                                     "COLMAP (sparse/0/, images/) folder")
     out: StringProperty(name="Output", subtype="DIR_PATH",
                         description="Folder for checkpoint.npz, point_cloud.ply and eval.json (empty: beside the "
                                     ".blend, or a temporary folder)")
-    iterations: IntProperty(name="Iterations", default=7000, min=1)
+    iterations: IntProperty(name="Iterations", default=TrainConfig.iterations, min=1)
     max_minutes: FloatProperty(name="Time Limit (min)", default=0.0, min=0.0,
                                description="Stop after this much training time (0: no limit)")
-    budget: IntProperty(name="Gaussian Budget", default=100_000, min=1)
-    sh_degree: IntProperty(name="SH Degree", default=3, min=0, max=3)
-    patch: IntProperty(name="Patch Size", default=64, min=0, description="Train on patches of this many pixels "
-                       "(0: whole views)")
+    budget: IntProperty(name="Gaussian Budget", default=TrainConfig.budget, min=1)
+    sh_degree: IntProperty(name="SH Degree", default=TrainConfig.sh_degree, min=0, max=3)
+    patch: IntProperty(name="Patch Size", default=TrainConfig.patch_size, min=0,
+                       description="Train on patches of this many pixels (0: whole views)")
     threads: IntProperty(name="Threads", default=0, min=0, description="0: all cores")
     resume: BoolProperty(name="Resume", default=False, description="Continue from the output folder's checkpoint")
     import_result: BoolProperty(name="Import Result", default=True)
     wait: BoolProperty(name="Wait", default=False, options={"SKIP_SAVE"},
                        description="Block until the run ends (scripts and background mode, which run no timers)")
 
-    @classmethod
-    def poll(cls, context):
-        return JOB is None or not JOB.running
-
-    def execute(self, context):
+    def start(self, context, data: str):
+        """Starts the trainer on `data` (a dataset folder, a folder of photos or a video)."""
         global JOB
         from splatray.datasets import detect_format
 
         if JOB is not None and JOB.running:
             self.report({"ERROR"}, "Splatray optimize: a run is already in progress (cancel it first)")
             return {"CANCELLED"}
-        data = bpy.path.abspath(self.data).rstrip("/\\") if self.data else ""
         if not data:
             self.report({"ERROR"}, "Splatray optimize: no dataset folder given")
             return {"CANCELLED"}
         try:
-            detect_format(data)
+            kind = detect_format(data)
         except ValueError as error:
             self.report({"ERROR"}, f"Splatray optimize: {error}")
             return {"CANCELLED"}
@@ -341,7 +382,7 @@ class SPLATRAY_OT_optimize(bpy.types.Operator):
         options = dict(iterations=self.iterations, max_minutes=self.max_minutes or None, budget=self.budget,
                        sh_degree=self.sh_degree, patch=self.patch, threads=self.threads, resume=self.resume)
         try:
-            JOB = OptimizeJob(data, out, options, Path(data).name, context.scene.name, self.import_result)
+            JOB = OptimizeJob(data, out, options, Path(data).stem, context.scene.name, self.import_result)
         except OSError as error:
             self.report({"ERROR"}, f"Splatray optimize: cannot start {sys.executable}: {error}")
             return {"CANCELLED"}
@@ -354,8 +395,56 @@ class SPLATRAY_OT_optimize(bpy.types.Operator):
             return {"FINISHED"}
         if not bpy.app.timers.is_registered(tick):
             bpy.app.timers.register(tick, first_interval=TICK)
-        self.report({"INFO"}, f"Splatray optimize: training in the background into {out}")
+        solving = " (the poses first)" if kind in ("photos", "video") else ""
+        self.report({"INFO"}, f"Splatray optimize: training{solving} in the background into {out}")
         return {"FINISHED"}
+
+
+class SPLATRAY_OT_optimize(_TrainingOptions, bpy.types.Operator):
+    """Train a Gaussian scene in the background from a dataset folder (NeRF-synthetic, instant-ngp or COLMAP),
+    or from a folder of photos or a video (their poses solved first), and import the result when it finishes"""
+
+    bl_idname = "splatray.optimize"
+    bl_label = "Optimize Gaussians"
+    bl_options = {"REGISTER"}
+
+    data: StringProperty(name="Dataset", subtype="FILE_PATH",
+                         description="NeRF-synthetic (transforms_train.json), instant-ngp (transforms.json) or "
+                                     "COLMAP (sparse/0/, images/) folder; or a folder of photos, or a video")
+
+    @classmethod
+    def poll(cls, context):
+        return JOB is None or not JOB.running
+
+    def execute(self, context):
+        return self.start(context, bpy.path.abspath(self.data).rstrip("/\\") if self.data else "")
+
+
+VIDEO_GLOB = ";".join(f"*{suffix}" for suffix in (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm"))
+
+
+class SPLATRAY_OT_import_photos(_TrainingOptions, bpy.types.Operator, ImportHelper):
+    """Gaussian splats from a folder of photos or a video: COLMAP solves the cameras, the trainer fits the
+    Gaussians, in the background; the cameras and the splats are imported when it finishes"""
+
+    bl_idname = "splatray.import_photos"
+    bl_label = "Import Photos as Gaussian Splats"
+    bl_options = {"REGISTER"}
+
+    directory: StringProperty(subtype="DIR_PATH", options={"HIDDEN", "SKIP_SAVE"})
+    filter_glob: StringProperty(default=VIDEO_GLOB, options={"HIDDEN"})
+    max_minutes: FloatProperty(name="Time Limit (min)", default=10.0, min=0.0,
+                               description="Stop after this much training time (0: no limit)")
+
+    @classmethod
+    def poll(cls, context):
+        return JOB is None or not JOB.running
+
+    def execute(self, context):
+        # A video file chosen in the browser, else the folder it shows (the photos).
+        video = bpy.path.abspath(self.filepath) if self.filepath else ""
+        source = video if os.path.isfile(video) else bpy.path.abspath(self.directory).rstrip("/\\")
+        return self.start(context, source)
 
 
 class SPLATRAY_OT_optimize_cancel(bpy.types.Operator):
@@ -375,7 +464,11 @@ class SPLATRAY_OT_optimize_cancel(bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (SPLATRAY_OT_optimize, SPLATRAY_OT_optimize_cancel)
+def menu_import(self, context):
+    self.layout.operator(SPLATRAY_OT_import_photos.bl_idname, text="Photos as Gaussian Splats (folder, video)")
+
+
+CLASSES = (SPLATRAY_OT_optimize, SPLATRAY_OT_import_photos, SPLATRAY_OT_optimize_cancel)
 
 
 register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSES)
@@ -383,6 +476,7 @@ register_classes, unregister_classes = bpy.utils.register_classes_factory(CLASSE
 
 def register() -> None:
     register_classes()
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
 
 
 def unregister() -> None:
@@ -395,4 +489,5 @@ def unregister() -> None:
             JOB.process.kill()
             JOB._killed = True
             JOB.wait(timeout=5)
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
     unregister_classes()

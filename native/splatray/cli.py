@@ -16,7 +16,7 @@ from .io import FORMATS, SplatFileError, format_of, load, read, recorded_color_s
 from .io.formats import by_suffix, suffixes, writable
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .scene import COLOR_SPACES, Scene
-from .train.cli import add_train_parser
+from .train.cli import add_poses_parser, add_train_parser
 
 
 _READ_FORMATS = ", ".join(f"{f.label} {'/'.join(f.suffixes)}" for f in FORMATS)
@@ -175,6 +175,7 @@ def main(argv=None) -> int:
     _add_convert_parser(subparsers)
     _add_info_parser(subparsers)
     add_train_parser(subparsers)
+    add_poses_parser(subparsers)
     args = parser.parse_args(argv)
     try:
         return args.run(args)

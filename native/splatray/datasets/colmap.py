@@ -346,11 +346,12 @@ def read_model(model: Path) -> tuple[dict[int, ColmapCamera], list[ColmapImage],
 
 
 def load_colmap(folder, images: str | None = None, background=(1.0, 1.0, 1.0),
-                max_views: int | None = None, resolution: int = 1) -> ColmapScene:
+                max_views: int | None = None, resolution: int | None = None) -> ColmapScene:
     """The views (sorted by image name, undistorted onto ideal pinhole cameras) and the points of the COLMAP
     model in `folder` (sparse/0/, sparse/ or the folder itself); images from folder/`images` (default
     'images', or the folder itself when it has no images/), masks from folder/masks/ where it has one (COLMAP's
-    names: masks/<image name>.png), each reduced `resolution` times.
+    names: masks/<image name>.png), each reduced `resolution` times (None: photos longer than
+    MAX_LONG_SIDE pixels are reduced to it, by a whole number).
 
     A photo's EXIF orientation is applied, unless the camera's size is the stored pixels' and not the oriented
     ones' (the reconstruction was then made from the stored pixels)."""

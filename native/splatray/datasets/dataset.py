@@ -6,6 +6,9 @@ Formats, recognised by the files in the folder:
     ply_file_path points);
   - COLMAP: a sparse model (cameras, images, points3D as .txt or .bin) in sparse/0/, sparse/ or the folder
     itself, images in images/ (every `test_every`-th image by name held out).
+
+Captures without poses are recognised too, though not loaded here: a folder of photos ('photos') and a video
+file ('video'); `capture.solve_capture` turns them into a COLMAP dataset first.
 """
 
 from __future__ import annotations
@@ -18,7 +21,11 @@ import numpy as np
 from .colmap import colmap_model_folder, load_colmap
 from .instant_ngp import load_instant_ngp, load_points
 from .nerf_synthetic import load_nerf_synthetic
+from .sfm import IMAGE_SUFFIXES, is_photo_folder
+from .video import VIDEO_SUFFIXES, is_video
 from .views import TEST_EVERY, View, check_views_face_scene, split_views
+
+UNPOSED_FORMATS = ("photos", "video")
 
 
 @dataclass
@@ -40,10 +47,16 @@ class Dataset:
 
 
 def detect_format(folder) -> str:
-    """'nerf_synthetic', 'instant_ngp' or 'colmap'; ValueError naming what was looked for."""
+    """'nerf_synthetic', 'instant_ngp', 'colmap', or for captures without poses 'photos' (a folder of images)
+    or 'video' (a video file); ValueError naming what was looked for."""
     folder = Path(folder)
     if folder.is_file() and folder.suffix == ".json":
         return "instant_ngp"
+    if is_video(folder):
+        return "video"
+    if folder.is_file():
+        raise ValueError(f"{folder}: not a dataset: a file that is neither transforms.json nor a video "
+                         f"({', '.join(VIDEO_SUFFIXES)})")
     if not folder.is_dir():
         raise ValueError(f"{folder}: no such dataset folder")
     if (folder / "transforms_train.json").is_file():
@@ -52,25 +65,30 @@ def detect_format(folder) -> str:
         return "instant_ngp"
     if colmap_model_folder(folder) is not None:
         return "colmap"
+    if is_photo_folder(folder):
+        return "photos"
     raise ValueError(f"{folder}: not a dataset folder: transforms_train.json: no such file (NeRF-synthetic); nor "
                      "transforms.json (instant-ngp); nor cameras.txt / cameras.bin in sparse/0/, sparse/ or the "
-                     "folder (COLMAP)")
+                     f"folder (COLMAP); nor photos ({', '.join(IMAGE_SUFFIXES)}) in it or in images/")
 
 
 def dataset_axes(folder) -> str:
     """The world convention of the dataset at `folder` (what the trained PLY is in): 'BLENDER' or 'RDF'."""
-    return "RDF" if detect_format(folder) == "colmap" else "BLENDER"
+    return "RDF" if detect_format(folder) in ("colmap",) + UNPOSED_FORMATS else "BLENDER"
 
 
 def load_dataset(folder, background=(1.0, 1.0, 1.0), test_every: int = TEST_EVERY,
-                 images: str | None = None, resolution: int = 1) -> Dataset:
+                 images: str | None = None, resolution: int | None = None) -> Dataset:
     """Loads the dataset at `folder` whatever its format (see the module's doc); `images` overrides COLMAP's
     image folder (relative to `folder`); `resolution` reduces every photo that many times on load (3DGS's `-r`;
-    COLMAP and instant-ngp / nerfstudio)."""
+    COLMAP and instant-ngp / nerfstudio; None: photos longer than photos.MAX_LONG_SIDE are reduced to it)."""
     kind = detect_format(folder)
     folder = Path(folder)
+    if kind in UNPOSED_FORMATS:
+        raise ValueError(f"{folder}: {'a video' if kind == 'video' else 'photos'} without poses: solve them first "
+                         "(`python -m splatray poses`, or `train`, which does it)")
     if kind == "nerf_synthetic":
-        if resolution != 1:
+        if resolution not in (None, 1):
             raise ValueError(f"{folder}: resolution {resolution}: NeRF-synthetic images are loaded as they are "
                              "(downscaling is for COLMAP and instant-ngp / nerfstudio datasets)")
         train = load_nerf_synthetic(folder, "train", background)

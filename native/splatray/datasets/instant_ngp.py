@@ -108,9 +108,10 @@ def load_points(path) -> tuple[np.ndarray | None, np.ndarray | None]:
 
 
 def load_instant_ngp(path, background=(1.0, 1.0, 1.0), max_views: int | None = None,
-                     resolution: int = 1) -> list[View]:
+                     resolution: int | None = None) -> list[View]:
     """The frames of `path` (a transforms.json or the folder holding it), undistorted onto ideal pinholes,
-    each with its mask where the frame names one (nerfstudio's `mask_path`), reduced `resolution` times."""
+    each with its mask where the frame names one (nerfstudio's `mask_path`), reduced `resolution` times (None: to
+    at most MAX_LONG_SIDE pixels, see photos.downscale_factor)."""
     path = transforms_path(path)
     document = _read(path)
     folder = path.parent

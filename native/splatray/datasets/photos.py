@@ -3,6 +3,7 @@ downscaling on load (3DGS's `-r`), done on the image and its Lens together so th
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -13,6 +14,19 @@ from .lens import IdealCameras, Lens
 from .views import View
 
 MASK_EXTENSIONS = (".png",)
+# The longest side photos are trained at unless a resolution is asked for (3DGS's default: larger images are
+# reduced to it). Patches of a fixed size cover a smaller share of a larger photo per step, so a time budget
+# trains a full-size phone photo for a fraction of an epoch (issue 28's capture: 17.1 dB at 1080x1920, 20.8
+# dB at a quarter of it in the same 10 minutes).
+MAX_LONG_SIDE = 1600
+
+
+def downscale_factor(resolution: int | None, width: int, height: int) -> int:
+    """The whole-number factor a width x height photo is reduced by: `resolution` when given, else (None) the
+    smallest that brings its longer side to MAX_LONG_SIDE or below."""
+    if resolution is None:
+        return max(1, math.ceil(max(width, height) / MAX_LONG_SIDE))
+    return resolution
 
 
 # EXIF orientation: how the stored pixels (rows, columns, channels) turn upright. Tag 5's first stored row is
@@ -99,13 +113,15 @@ def downscale(lens: Lens, image: np.ndarray, factor: int) -> tuple[Lens, np.ndar
 
 
 def photo_view(name: str, lens: Lens, camera_to_world: np.ndarray, rgba: np.ndarray, has_alpha: bool,
-               mask: np.ndarray | None, background: np.ndarray, ideal: IdealCameras, factor: int = 1) -> View:
-    """The View of one photo: composited over the background (when it has alpha), downscaled `factor` times, and
-    resampled with its mask onto the lens's ideal pinhole camera (ValueError from the lens, unnamed)."""
+               mask: np.ndarray | None, background: np.ndarray, ideal: IdealCameras,
+               resolution: int | None = 1) -> View:
+    """The View of one photo: composited over the background (when it has alpha), downscaled (`resolution`
+    times; None: see downscale_factor), and resampled with its mask onto the lens's ideal pinhole camera
+    (ValueError from the lens, unnamed)."""
     channels = composite(rgba, background)
     if mask is not None:
         channels = np.concatenate([channels, mask[..., None]], axis=2)
-    lens, channels = downscale(lens, channels, factor)
+    lens, channels = downscale(lens, channels, downscale_factor(resolution, lens.width, lens.height))
     camera, channels = ideal.view(lens, camera_to_world, channels)
     return View(name, camera, np.ascontiguousarray(channels[..., :3], np.float32),
                 None if mask is None else np.ascontiguousarray(channels[..., 3], np.float32), has_alpha)
