@@ -86,6 +86,23 @@ def test_a_finished_solve_is_reused(solved, half_size_photos):
     assert again.reused and again.registered == result.registered and model.stat().st_mtime_ns == before
 
 
+def test_photos_of_two_sizes_get_a_camera_each(half_size_photos, tmp_path):
+    folder = tmp_path / "mixed"
+    shutil.copytree(half_size_photos, folder)
+    smaller = (183, 273)   # 3/8 of the original size: another camera
+    for name in ("DSC_0003.JPG", "DSC_0008.JPG"):
+        with Image.open(folder / name) as image:
+            resized = image.resize(smaller, Image.LANCZOS)
+        resized.save(folder / name, quality=95)
+    result = solve_capture(folder, tmp_path / "colmap", threads=2)
+    assert len(result.registered) == 12
+    cameras, images, _, _, _ = read_model(result.folder / "sparse" / "0")
+    sizes = {image.name: (cameras[image.camera_id].width, cameras[image.camera_id].height) for image in images}
+    assert sizes["DSC_0003.JPG"] == sizes["DSC_0008.JPG"] == smaller and sizes["DSC_0001.JPG"] == HALF
+    views = {view.name: view for view in load_colmap(result.folder).views}
+    assert views["DSC_0003.JPG"].image.shape == (smaller[1], smaller[0], 3)
+
+
 # --- points from known poses --------------------------------------------------------------------------------
 
 def test_pinhole_and_pose_of_a_view_project_as_the_view_does():
