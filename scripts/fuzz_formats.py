@@ -15,6 +15,8 @@ A child loads one batch of files and prints one line per file: "try NAME" before
 from __future__ import annotations
 
 import argparse
+import base64
+import gzip
 import json
 import os
 import re
@@ -45,6 +47,9 @@ def write_seeds(folder: Path, cloud) -> dict[str, Path]:
     import plyfile
     import splatray as sr
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "native"))
+    from io_fixtures import encode_ksplat, encode_spz  # the encoders of formats splatray does not write
+
     folder.mkdir(parents=True, exist_ok=True)
     seeds = {}
     for name in ("ply", "compressed.ply", "spz", "sog", "glb"):
@@ -52,6 +57,23 @@ def write_seeds(folder: Path, cloud) -> dict[str, Path]:
         sr.save(cloud, seeds[name])
     seeds["spz3"] = folder / "seed3.spz"
     sr.save(cloud, seeds["spz3"], version=3)
+    seeds["spz3_raw"] = folder / "seed3_raw.spz"  # version 3 without its gzip stream
+    seeds["spz3_raw"].write_bytes(gzip.decompress(seeds["spz3"].read_bytes()))
+    seeds["spz2_raw"] = folder / "seed2_raw.spz"
+    seeds["spz2_raw"].write_bytes(encode_spz(cloud, 2, uncompressed=True))
+    seeds["glb_spz"] = folder / "seed_spz.glb"
+    sr.save(cloud, seeds["glb_spz"], compress="spz")
+    seeds["gltf"] = folder / "seed.gltf"  # the glb's document, its binary chunk as a data URI
+    glb = seeds["glb"].read_bytes()
+    json_length = int.from_bytes(glb[12:16], "little")
+    document = json.loads(glb[20:20 + json_length])
+    document["buffers"][0]["uri"] = "data:application/octet-stream;base64," + \
+        base64.b64encode(glb[28 + json_length:]).decode()
+    seeds["gltf"].write_text(json.dumps(document))
+    for level in (0, 1, 2):
+        seeds[f"ksplat{level}"] = folder / f"seed{level}.ksplat"
+        seeds[f"ksplat{level}"].write_bytes(encode_ksplat(cloud.with_sh_degree(min(cloud.sh_degree, 2)), level,
+                                                          sections=2, bucket_size=16, block_size=1.0)[0])
     ascii_ply = folder / "seed_ascii.ply"
     data = plyfile.PlyData.read(seeds["ply"])
     plyfile.PlyData(data.elements, text=True).write(ascii_ply)
@@ -140,7 +162,8 @@ def mutants(seed_name: str, seed: Path, count: int, rng: np.random.Generator, fo
 
 
 def _suffix(seed_name: str) -> str:
-    return {"spz3": ".spz", "ascii.ply": ".ply"}.get(seed_name, "." + seed_name)
+    return {"spz3": ".spz", "spz3_raw": ".spz", "spz2_raw": ".spz", "ascii.ply": ".ply", "glb_spz": ".glb",
+            "ksplat0": ".ksplat", "ksplat1": ".ksplat", "ksplat2": ".ksplat"}.get(seed_name, "." + seed_name)
 
 
 # ------------------------------------------------------------------------------------------------ child
@@ -251,7 +274,8 @@ def _write_report(out: Path, minutes: float, seed: int, summary: dict) -> None:
     os.replace(partial, out)
 
 
-SEED_NAMES = ("ply", "ascii.ply", "compressed.ply", "splat", "spz3", "spz", "sog", "meta.json", "glb")
+SEED_NAMES = ("ply", "ascii.ply", "compressed.ply", "splat", "spz3", "spz3_raw", "spz2_raw", "spz", "sog",
+              "meta.json", "glb", "glb_spz", "gltf", "ksplat0", "ksplat1", "ksplat2")
 
 
 def main(argv=None) -> int:

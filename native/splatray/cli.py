@@ -110,9 +110,9 @@ def _add_convert_parser(subparsers) -> None:
     p.add_argument("--sh-degree", type=int, choices=range(4), help="keep SH bands up to this degree")
     for format_ in writable():
         for option in format_.options:
-            p.add_argument(f"--{format_.name.replace('_', '-')}-{option.name.replace('_', '-')}", type=option.type,
-                           default=option.default, choices=option.choices or None,
-                           dest=f"{format_.name}.{option.name}", help=f"{format_.label}: {option.help}")
+            flag = f"--{format_.name.replace('_', '-')}-{option.name.replace('_', '-')}"
+            p.add_argument(flag, *filter(None, [option.alias]), type=option.type, default=option.default,
+                           choices=option.choices or None, dest=f"{format_.name}.{option.name}", help=f"{format_.label}: {option.help}")
     p.set_defaults(run=_run_convert)
 
 

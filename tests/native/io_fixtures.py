@@ -1,5 +1,7 @@
-"""Fixture writers for the io tests: PLY variants of real data, and an SPZ encoder written from the format
-description (independent of the reader: it converts RDF -> RUB with explicit sign flips, not via transform)."""
+"""Fixture writers for the io tests: PLY variants of real data, an SPZ encoder written from the format
+description (independent of the reader: it converts RDF -> RUB with explicit sign flips, not via transform), a
+.ksplat encoder written from GaussianSplats3D's SplatBuffer layout (splatray writes no .ksplat), and a glTF
+builder."""
 
 from __future__ import annotations
 
@@ -50,8 +52,10 @@ def rewrite_header(path, old: bytes, new: bytes) -> None:
 
 # ---------------------------------------------------------------------------------------------- SPZ encoder
 
-def encode_spz(cloud, version=3, *, sh1_bits=5, sh_rest_bits=4, extension=b"", header=None) -> bytes:
-    """SPZ bytes of an RDF GaussianCloud; `header` overrides header fields (to make malformed files)."""
+def encode_spz(cloud, version=3, *, sh1_bits=5, sh_rest_bits=4, extension=b"", header=None,
+               uncompressed=False) -> bytes:
+    """SPZ bytes of an RDF GaussianCloud; `header` overrides header fields (to make malformed files); versions 2-3
+    `uncompressed` are the header and attributes without the gzip stream."""
     attributes = _spz_attributes(cloud, version, sh1_bits, sh_rest_bits)
     fields = {"magic": SPZ_MAGIC, "version": version, "numPoints": len(cloud), "shDegree": cloud.sh_degree,
               "fractionalBits": SPZ_FRACTIONAL_BITS, "flags": 2 if extension else 0}
@@ -66,7 +70,8 @@ def encode_spz(cloud, version=3, *, sh1_bits=5, sh_rest_bits=4, extension=b"", h
     fields |= header or {}
     head = struct.pack("<3I4B", *(fields[k] for k in ("magic", "version", "numPoints", "shDegree",
                                                       "fractionalBits", "flags")), 0)
-    return gzip.compress(head + b"".join(attributes) + extension)
+    payload = head + b"".join(attributes) + extension
+    return payload if uncompressed else gzip.compress(payload)
 
 
 def spz_extension_record(kind: int, payload: bytes) -> bytes:
@@ -119,6 +124,103 @@ def _smallest_three(xyzw) -> bytes:
     return words.astype("<u4").tobytes()
 
 
+# ---------------------------------------------------------------------------------------------- .ksplat encoder
+
+SH_C0 = 0.28209479177387814
+KSPLAT_SH_RANGE = (-1.5, 1.5)
+
+
+def encode_ksplat(cloud, level, *, sections=1, block_size=5.0, bucket_size=256, sh_range=None, version=(0, 1),
+                  header=None, section_header=None) -> tuple[bytes, np.ndarray]:
+    """.ksplat bytes of a GaussianCloud (SH degree <= 2) at compression `level`, its Gaussians split into
+    `sections` in order, quantised as GaussianSplats3D's generator does (floor for colour, opacity and 8-bit SH;
+    positions rounded to their bucket's grid); and the order of the cloud's rows in the file (levels 1-2 store
+    them bucket by bucket). `sh_range` (min, max) is written to the header ((0, 0) stands for the defaults);
+    `header` / `section_header` override fields by name (to make malformed files)."""
+    degree = int(np.sqrt(cloud.sh.shape[1])) - 1
+    assert degree <= 2
+    rest = 3 * (cloud.sh.shape[1] - 1)
+    written_range = sh_range if sh_range is not None else KSPLAT_SH_RANGE
+    used_range = tuple(v or d for v, d in zip(written_range, KSPLAT_SH_RANGE))
+    parts = np.array_split(np.arange(len(cloud)), sections)
+    section_headers, bodies, orders = b"", b"", []
+    for part in parts:
+        body, fields, order = _ksplat_section(cloud, part, level, degree, rest, block_size, bucket_size, used_range)
+        fields |= (section_header or {})
+        section_headers += struct.pack("<4IfH2x4IH", *(fields[k] for k in (
+            "splatCount", "maxSplatCount", "bucketSize", "bucketCount", "bucketBlockSize", "bucketStorageSizeBytes",
+            "compressionScaleRange", "storageSizeBytes", "fullBucketCount", "partiallyFilledBucketCount",
+            "shDegree"))).ljust(1024, b"\0")
+        bodies += body
+        orders.append(order)
+    fields = {"versionMajor": version[0], "versionMinor": version[1], "maxSectionCount": sections,
+              "sectionCount": sections, "maxSplatCount": len(cloud), "splatCount": len(cloud),
+              "compressionLevel": level, "minSH": written_range[0], "maxSH": written_range[1]} | (header or {})
+    head = struct.pack("<2B2x4IH2x3f2f", fields["versionMajor"], fields["versionMinor"], fields["maxSectionCount"],
+                       fields["sectionCount"], fields["maxSplatCount"], fields["splatCount"],
+                       fields["compressionLevel"], 0.0, 0.0, 0.0, fields["minSH"], fields["maxSH"])
+    return head.ljust(4096, b"\0") + section_headers + bodies, np.concatenate(orders)
+
+
+def _ksplat_section(cloud, part, level, degree, rest, block_size, bucket_size, sh_range):
+    means = cloud.means[part].astype(np.float64)
+    order, centres, full, partial = np.arange(len(part)), np.zeros((0, 3)), 0, []
+    if level >= 1 and len(part):
+        # Buckets: the splats of each block of the grid, bucket_size at a time; full buckets first.
+        low = means.min(0)
+        block = np.floor((means - low) / block_size).astype(np.int64)
+        keys = [tuple(b) for b in block]
+        groups = {}
+        for row, key in enumerate(keys):
+            groups.setdefault(key, []).append(row)
+        full_buckets, partial_buckets = [], []
+        for key, rows in groups.items():
+            for start in range(0, len(rows), bucket_size):
+                chunk = (rows[start:start + bucket_size], low + (np.array(key) + 0.5) * block_size)
+                (full_buckets if len(chunk[0]) == bucket_size else partial_buckets).append(chunk)
+        buckets = full_buckets + partial_buckets
+        order = np.array([row for rows, _ in buckets for row in rows])
+        centres = np.array([centre for _, centre in buckets], np.float32)
+        full, partial = len(full_buckets), [len(rows) for rows, _ in partial_buckets]
+    n = len(part)
+    index = part[order]
+    real = "<f4" if level == 0 else "<f2"
+    dtype = [("center", "<f4" if level == 0 else "<u2", 3), ("scale", real, 3), ("rotation", real, 4),
+             ("color", "u1", 4)] + ([("sh", {0: "<f4", 1: "<f2", 2: "u1"}[level], rest)] if rest else [])
+    splats = np.zeros(n, dtype)
+    if level == 0:
+        splats["center"] = means[order]
+    elif n:
+        sizes = [bucket_size] * full + partial
+        scale_range = 32767
+        offsets = (means[order] - np.repeat(centres.astype(np.float64), sizes, axis=0)) * (scale_range / (block_size / 2))
+        splats["center"] = np.clip(np.round(offsets) + scale_range, 0, 2 * scale_range + 1)
+    q = cloud.rotations[index].astype(np.float64)
+    splats["scale"] = cloud.scales[index]
+    splats["rotation"] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    colour = np.floor((0.5 + SH_C0 * cloud.sh[index, 0, :].astype(np.float64)) * 255)
+    splats["color"][:, :3] = np.clip(colour, 0, 255)
+    splats["color"][:, 3] = np.clip(np.floor(cloud.opacities[index].astype(np.float64) * 255), 0, 255)
+    if rest:
+        # Band by band, each channel's coefficients together: r r r g g g b b b, then 5 r, 5 g, 5 b.
+        sh = cloud.sh[index, 1:, :].astype(np.float64)
+        values = np.concatenate([sh[:, :3].transpose(0, 2, 1).reshape(n, 9)]
+                                + ([sh[:, 3:8].transpose(0, 2, 1).reshape(n, 15)] if degree == 2 else []), axis=1)
+        if level == 2:
+            low, high = sh_range
+            values = np.clip(np.floor((np.clip(values, low, high) - low) / (high - low) * 255), 0, 255)
+        splats["sh"] = values
+    lengths = np.array(partial, "<u4").tobytes()
+    body = lengths + centres.astype("<f4").tobytes() + splats.tobytes()
+    compressed = level >= 1
+    fields = {"splatCount": n, "maxSplatCount": n, "bucketSize": bucket_size if compressed else 0,
+              "bucketCount": len(centres), "bucketBlockSize": block_size if compressed else 0.0,
+              "bucketStorageSizeBytes": 12 if compressed else 0, "compressionScaleRange": 32767 if compressed else 0,
+              "storageSizeBytes": len(body), "fullBucketCount": full, "partiallyFilledBucketCount": len(partial),
+              "shDegree": degree}
+    return body, fields, index
+
+
 # ---------------------------------------------------------------------------------------------- glTF writer
 
 GLTF_TYPES = {"f4": 5126, "i1": 5120, "u1": 5121, "i2": 5122, "u2": 5123, "u4": 5125}
@@ -138,10 +240,11 @@ def gltf_quantise(values, component: str, normalized: bool):
 
 
 def build_glb(attributes: dict, *, node=None, colour_space=None, stride_padding=0, sparse=None, extra_nodes=(),
-              spz_bytes=None, as_gltf_uri=False):
+              spz_bytes=None, spz_extension="KHR_gaussian_splatting_compression_spz", as_gltf_uri=False):
     """A glTF document with one POINTS primitive whose attributes are {name: (stored array (N,C), normalized)};
     `node`: the node's TRS/matrix fields; `stride_padding`: bytes between rows (byteStride); `sparse`:
-    {name: (indices, stored values)} replacing rows; `spz_bytes`: the primitive is SPZ-compressed instead.
+    {name: (indices, stored values)} replacing rows; `spz_bytes`: the primitive is SPZ-compressed instead, under
+    the extension `spz_extension`.
     Returns GLB bytes, or (document, binary) for a .gltf with a data URI when `as_gltf_uri`."""
     import base64
     import json
@@ -185,7 +288,7 @@ def build_glb(attributes: dict, *, node=None, colour_space=None, stride_padding=
         extension["colorSpace"] = colour_space
     primitive = {"mode": 0, "attributes": mapping, "extensions": {"KHR_gaussian_splatting": extension}}
     if spz_bytes is not None:
-        extension["extensions"] = {"KHR_gaussian_splatting_compression_spz": {"bufferView": add_view(spz_bytes)}}
+        extension["extensions"] = {spz_extension: {"bufferView": add_view(spz_bytes)}}
     nodes = [dict(node or {}, mesh=0)] + list(extra_nodes)
     binary.extend(b"\0" * (-len(binary) % 4))
     document = {"asset": {"version": "2.0"}, "extensionsUsed": ["KHR_gaussian_splatting"], "scene": 0,

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import math
+import struct
 import warnings
 
 import numpy as np
@@ -15,7 +17,7 @@ from splatray.cloud import MIN_SCALE, DegenerateGaussiansWarning, GaussianCloud
 from splatray.io import SplatFileError, load, save
 from splatray.io.encodings import exp_f32, log_f32, logit_f32, sigmoid_f32
 from splatray.transform import quaternions_to_matrices
-from io_fixtures import encode_spz, rewrite_header, spz_extension_record, write_ply_variant
+from io_fixtures import RUB_SH_SIGNS, encode_spz, rewrite_header, spz_extension_record, write_ply_variant
 
 FIELDS = ("means", "scales", "rotations", "opacities", "sh")
 
@@ -457,6 +459,58 @@ def test_spz_round_trip_within_quantisation(splats, tmp_path, version, name):
     assert (1 - _column_agreement(decoded.rotations, original.rotations)).max() < tolerance
 
 
+def _uncompressed_spz(version: int, rotation: bytes) -> bytes:
+    """One point, SH degree 1, written byte by byte as SPZ versions 2-3 lay it out, without gzip."""
+    header = struct.pack("<3I4B", 0x5053474E, version, 1, 1, 12, 0, 0)
+    # 24-bit fixed point, 12 fraction bits: 4096 = 1.0, -2048 = -0.5 (0xfff800), 6144 = 1.5
+    positions = bytes([0x00, 0x10, 0x00, 0x00, 0xF8, 0xFF, 0x00, 0x18, 0x00])
+    alpha = bytes([204])  # 204 / 255 = 0.8
+    colors = bytes([255, 0, 153])  # (c / 255 - 0.5) / 0.15: 10/3, -10/3, 2/3
+    scales = bytes([160, 144, 176])  # c / 16 - 10: log scales 0, -1, 1
+    sh = bytes([128, 192, 64, 0, 255, 128, 64, 64, 192])  # (c - 128) / 128, coefficient-major, colour inner
+    return header + positions + alpha + colors + scales + rotation + sh
+
+
+@pytest.mark.parametrize("version, rotation, xyzw", [
+    # version 2: x y z as (q + 1) * 127.5, w rebuilt: 204 -> 0.6, 51 -> -0.6, 102 -> -0.2, w = sqrt(0.24)
+    (2, bytes([204, 51, 102]), (0.6, -0.6, -0.2, math.sqrt(0.24))),
+    # version 3: smallest three, w (index 3) the largest; x = +0, y = -511/511 of 1/sqrt(2), z = +0
+    (3, struct.pack("<I", 3 << 30 | (1 << 9 | 511) << 10), (0.0, -math.sqrt(0.5), 0.0, math.sqrt(0.5))),
+])
+def test_uncompressed_spz_versions_2_and_3_from_hand_written_bytes(tmp_path, version, rotation, xyzw):
+    data = _uncompressed_spz(version, rotation)
+    path = tmp_path / "raw.spz"
+    path.write_bytes(data)
+    cloud = load(path)
+    # RUB -> RDF negates y and z (positions, the rotation's frame, and the SH of odd functions of y, z).
+    np.testing.assert_allclose(cloud.means, [[1.0, 0.5, -1.5]], rtol=1e-7)
+    np.testing.assert_allclose(cloud.opacities, [0.8], rtol=1e-7)
+    np.testing.assert_allclose(cloud.scales, [[1.0, math.exp(-1), math.e]], rtol=1e-6)
+    np.testing.assert_allclose(cloud.sh[0, 0], [10 / 3, -10 / 3, 2 / 3], rtol=1e-6)
+    coefficients = np.array([[0, 0.5, -0.5], [-1, 127 / 128, 0], [-0.5, -0.5, 0.5]])
+    np.testing.assert_allclose(cloud.sh[0, 1:], coefficients * RUB_SH_SIGNS[1:4, None], atol=1e-7)
+    # The covariance R S^2 R^T turns with the frame: T C T (a quaternion may differ by flipping two of its axes).
+    x, y, z, w = xyzw
+    turn, squares = np.diag([1.0, -1.0, -1.0]), np.diag(np.exp([0.0, -2.0, 2.0]))
+    stored = quaternions_to_matrices(np.array([[w, x, y, z]]))[0]
+    got = quaternions_to_matrices(cloud.rotations.astype(np.float64))[0]
+    np.testing.assert_allclose(got @ squares @ got.T, turn @ stored @ squares @ stored.T @ turn, atol=1e-5)
+    # The same bytes in a gzip stream are the same file.
+    path.write_bytes(gzip.compress(data))
+    assert_bit_equal(load(path), cloud)
+
+
+def test_uncompressed_spz_truncated_and_the_v4_layout_under_version_3(sh3_cloud, tmp_path):
+    path = tmp_path / "raw.spz"
+    path.write_bytes(encode_spz(sh3_cloud.subset(np.arange(100)), 3, uncompressed=True)[:-1])
+    with pytest.raises(ValueError, match=r"raw\.spz: header field 'numPoints': 100 points need 6500 bytes of "
+                                         r"attributes, the file holds 6499 after its header \(truncated"):
+        load(path)
+    path.write_bytes(encode_spz(sh3_cloud.subset(np.arange(100)), 3, uncompressed=True)[:10])
+    with pytest.raises(ValueError, match=r"raw\.spz: header: the file holds 10 bytes, the header needs 16"):
+        load(path)
+
+
 def test_spz_stores_rub_axes(sh3_cloud, tmp_path):
     """The file's y and z are negated positions: the reader must undo it (and the SH signs with it)."""
     path = tmp_path / "axes.spz"
@@ -486,7 +540,11 @@ def test_spz_v4_with_extensions_and_sh_degree_0(splats, tmp_path):
     (3, {"magic": 0x12345678}, r"header field 'magic': 0x12345678, expected 0x5053474e"),
     (3, {"version": 1}, r"header field 'version': 1 is not supported in a gzip SPZ \(supported: 2, 3\)"),
     (3, {"version": 5}, r"header field 'version': 5 is not supported"),
-    (4, {"version": 3}, r"header field 'version': 3 is not supported in an NGSP SPZ \(supported: 4\)"),
+    # A version-4 layout whose header says 3 is read as an uncompressed version 3, whose attributes it lacks.
+    (4, {"version": 3}, r"header field 'numPoints': 1000 points need 65000 bytes of attributes, the file holds "
+                        r"\d+ after its header"),
+    (4, {"version": 1}, r"header field 'version': 1 is not supported in an NGSP SPZ \(supported: 2 and 3 "
+                        r"uncompressed, 4 with zstd streams\)"),
     (4, {"version": 5}, r"header field 'version': 5 is not supported in an NGSP SPZ"),
     (3, {"shDegree": 4}, r"header field 'shDegree': 4 is not supported \(0..3\)"),
     (3, {"numPoints": 2000}, r"header field 'numPoints': 2000 points need 130000 bytes of attributes, the stream "

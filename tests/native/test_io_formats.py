@@ -21,8 +21,8 @@ from splatray.cloud import SH_C0, DegenerateGaussiansWarning, GaussianCloud, mor
 from splatray.io import FORMATS, SplatFileError, format_of, load, read, save
 from splatray.io import files as io_files
 from splatray.io import formats
-from splatray.transform import quaternions_to_matrices
-from io_fixtures import RUB_SH_SIGNS, build_glb, encode_spz, gltf_quantise
+from splatray.transform import matrices_to_quaternions, quaternions_to_matrices
+from io_fixtures import RUB_SH_SIGNS, build_glb, encode_ksplat, encode_spz, gltf_quantise
 
 SOG_LOGO = "playcanvas-logo-sog"
 SOG_LOGO_COUNT = 307_128
@@ -66,7 +66,7 @@ def rotation_error_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def test_formats_table_drives_suffixes_help_and_addon_filters():
     names = {f.name for f in FORMATS}
-    assert {"ply", "compressed_ply", "splat", "spz", "sog", "sog_loose", "glb", "gltf"} <= names
+    assert {"ply", "compressed_ply", "splat", "spz", "sog", "sog_loose", "glb", "gltf", "ksplat"} <= names
     glob = formats.file_glob()
     for format_ in FORMATS:
         for suffix in format_.suffixes:
@@ -84,6 +84,7 @@ def test_formats_table_drives_suffixes_help_and_addon_filters():
         assert format_.label in help_text.getvalue()
         for option in format_.options:
             assert f"--{format_.name.replace('_', '-')}-{option.name.replace('_', '-')}" in help_text.getvalue()
+            assert option.alias in help_text.getvalue()
 
 
 def _redirect(stream):
@@ -407,14 +408,80 @@ def test_gltf_normalised_integers_sparse_and_node_transform(sh3, tmp_path):
     np.testing.assert_array_equal(load(tmp_path / "q.gltf").means, got.cloud.means)
 
 
-def test_gltf_with_spz_compression(sh3, tmp_path):
+# The half turn about y, (x, y, z) -> (-x, y, -z), between SPZ's RUB and the LUF in which the SPZ stream of a glTF
+# is unpacked (KHR_gaussian_splatting_compression_spz_2): the sign each real SH basis function of the 3DGS convention
+# takes under it (band 1: -y, z, -x; band 2: xy, yz, 3zz-1, xz, xx-yy; band 3: y(3xx-yy), xyz, y(5zz-1), z(5zz-3),
+# x(5zz-1), z(xx-yy), x(xx-3yy)).
+Y_TURN = np.array([-1.0, 1.0, -1.0])
+Y_TURN_SH_SIGNS = np.array([1, 1, -1, -1, -1, -1, 1, 1, 1, 1, 1, 1, -1, -1, -1, -1], dtype=np.float64)
+
+
+def _luf_unpacked(spz_cloud: GaussianCloud) -> GaussianCloud:
+    """The RDF cloud a glTF holds when its SPZ stream, read alone as `spz_cloud` (RDF), is unpacked in LUF: RUB ->
+    LUF turns half about y, and in RDF (y, z negated) that is the same half turn about y."""
+    r = quaternions_to_matrices(spz_cloud.rotations.astype(np.float64))
+    turned = np.diag(Y_TURN) @ r
+    return GaussianCloud(spz_cloud.means * Y_TURN, spz_cloud.scales, matrices_to_quaternions(turned),
+                         spz_cloud.opacities, spz_cloud.sh * Y_TURN_SH_SIGNS[:spz_cloud.sh.shape[1], None])
+
+
+@pytest.mark.parametrize("name", ["KHR_gaussian_splatting_compression_spz", "KHR_gaussian_splatting_compression_spz_2"])
+def test_gltf_with_spz_compression_unpacks_in_luf(sh3, tmp_path, name):
     cloud = sh3.subset(np.arange(400))
     spz = encode_spz(cloud, 3)
-    (tmp_path / "compressed.glb").write_bytes(build_glb({}, spz_bytes=spz))
+    (tmp_path / "compressed.glb").write_bytes(build_glb({"POSITION": (np.zeros((400, 3), "<f4"), False)},
+                                                        spz_bytes=spz, spz_extension=name))
     (tmp_path / "plain.spz").write_bytes(spz)
-    out, reference = load(tmp_path / "compressed.glb"), load(tmp_path / "plain.spz")
-    np.testing.assert_allclose(out.means, reference.means, atol=1e-6)
-    np.testing.assert_allclose(out.sh, reference.sh, atol=1e-6)
+    out, expected = load(tmp_path / "compressed.glb"), _luf_unpacked(load(tmp_path / "plain.spz"))
+    np.testing.assert_array_equal(out.means, expected.means)
+    np.testing.assert_array_equal(out.sh, expected.sh)
+    np.testing.assert_array_equal(out.opacities, expected.opacities)
+    assert covariance_error(out, expected) < 1e-6
+
+
+def test_gltf_spz_accessor_count_must_match_the_stream(sh3, tmp_path):
+    spz = encode_spz(sh3.subset(np.arange(50)), 3)
+    (tmp_path / "bad.glb").write_bytes(build_glb({"POSITION": (np.zeros((49, 3), "<f4"), False)}, spz_bytes=spz))
+    with pytest.raises(SplatFileError, match=r"bad\.glb: mesh 0 primitive 0 attribute 'POSITION': accessor count 49, "
+                                             r"the SPZ stream holds 50 points"):
+        load(tmp_path / "bad.glb")
+
+
+def test_glb_writer_with_spz_compression(sh3, tmp_path):
+    """`convert --compress spz` writes the KHR_gaussian_splatting_compression_spz_2 document the extension
+    describes; its stream, read alone and unpacked in LUF, is what the glb loads; and that is the cloud within
+    SPZ version 3's quantisation."""
+    source = tmp_path / "in.ply"
+    save(sh3, source)
+    assert main(["convert", str(source), str(tmp_path / "out.glb"), "--compress", "spz"]) == 0
+    data = (tmp_path / "out.glb").read_bytes()
+    json_length = int.from_bytes(data[12:16], "little")
+    document = json.loads(data[20:20 + json_length])
+    binary = data[28 + json_length:]
+    name = "KHR_gaussian_splatting_compression_spz_2"
+    assert name in document["extensionsUsed"] and name in document["extensionsRequired"]
+    primitive = document["meshes"][0]["primitives"][0]
+    view = document["bufferViews"][primitive["extensions"]["KHR_gaussian_splatting"]["extensions"][name]["bufferView"]]
+    stream = binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
+    assert stream[:2] == b"\x1f\x8b"  # SPZ version 3: one gzip stream
+    for accessor in primitive["attributes"].values():
+        assert document["accessors"][accessor]["count"] == len(sh3) and "bufferView" not in document["accessors"][accessor]
+    (tmp_path / "stream.spz").write_bytes(stream)
+    got = load(tmp_path / "out.glb")
+    expected = _luf_unpacked(load(tmp_path / "stream.spz"))
+    np.testing.assert_array_equal(got.means, expected.means)
+    np.testing.assert_array_equal(got.sh, expected.sh)
+    position = document["accessors"][primitive["attributes"]["POSITION"]]
+    gltf_means = got.means * RUB  # glTF's own axes
+    np.testing.assert_array_equal(position["min"], gltf_means.min(0))
+    np.testing.assert_array_equal(position["max"], gltf_means.max(0))
+    # Within SPZ's quantisation of the original (as the SPZ writer's round trip states it).
+    np.testing.assert_allclose(got.means, sh3.means, atol=0.5 / 4096 + 1.3e-4)
+    np.testing.assert_allclose(got.opacities, sh3.opacities, atol=0.5 / 255 + 1e-7)
+    assert covariance_error(got, sh3) < 0.2
+    empty = GaussianCloud(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), np.zeros(0), np.zeros((0, 4, 3)))
+    save(empty, tmp_path / "empty.glb", compress="spz")
+    assert len(load(tmp_path / "empty.glb")) == 0
 
 
 def test_glb_writer_round_trip_is_lossless(sh3, tmp_path):
@@ -543,6 +610,12 @@ def _every_format_file(sh3, folder):
     records["s"], records["r"] = 0.01, [255, 128, 128, 128]
     (folder / "s.splat").write_bytes(records.tobytes())
     paths["s.splat"] = folder / "s.splat"
+    save(small, folder / "s_spz.glb", compress="spz")
+    paths["s_spz.glb"] = folder / "s_spz.glb"
+    (folder / "s_raw.spz").write_bytes(encode_spz(small, 3, uncompressed=True))
+    paths["s_raw.spz"] = folder / "s_raw.spz"
+    (folder / "s.ksplat").write_bytes(encode_ksplat(small.with_sh_degree(2), 1)[0])
+    paths["s.ksplat"] = folder / "s.ksplat"
     return paths
 
 
@@ -571,7 +644,7 @@ def test_truncated_and_corrupted_files_of_every_format(sh3, tmp_path):
         except SplatFileError as error:
             assert f"bad_{name}" in str(error)
         cases += 1
-    assert cases == 36
+    assert cases == 6 * 9
 
 
 @pytest.mark.parametrize("header, message", [

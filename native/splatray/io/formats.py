@@ -14,6 +14,7 @@ from typing import Callable, NamedTuple
 
 from ..cloud import GaussianCloud
 from . import gltf, sog, spz
+from .ksplat import read_ksplat
 from .compressed_ply import write_compressed_ply
 from .ply import read_ply, write_ply
 from .splat import read_splat
@@ -42,6 +43,7 @@ class Option:
     default: object
     help: str
     choices: tuple = ()
+    alias: str = ""  # a shorter CLI spelling ("--compress"), for an option no other format has
 
 
 @dataclass(frozen=True)
@@ -85,9 +87,12 @@ FORMATS: tuple[Format, ...] = (
            quantisation="as SOG (bundled)"),
     Format("glb", "glTF binary (KHR_gaussian_splatting)", (".glb",), gltf.read_gltf,
            lambda head: head[:4] == gltf.GLB_MAGIC, gltf.write_glb,
-           (Option("colour_space", str, SRGB, "colorSpace declared", gltf.COLOUR_SPACES),),
-           quantisation="lossless (float32)"),
+           (Option("colour_space", str, SRGB, "colorSpace declared", gltf.COLOUR_SPACES),
+            Option("compress", str, "none", f"'spz': the Gaussians as one SPZ stream ({gltf.SPZ_EXTENSION})",
+                   gltf.COMPRESSIONS, alias="--compress")),
+           quantisation="lossless (float32); with --compress spz, SPZ version 3's (as --spz-version 3)"),
     Format("gltf", "glTF (KHR_gaussian_splatting)", (".gltf",), gltf.read_gltf, quantisation="not written"),
+    Format("ksplat", "GaussianSplats3D .ksplat", (".ksplat",), _srgb(read_ksplat), quantisation="not written"),
 )
 
 BY_NAME = {f.name: f for f in FORMATS}

@@ -9,7 +9,9 @@ Each POINTS primitive (mode 0) whose extensions hold `KHR_gaussian_splatting` is
   KHR_gaussian_splatting:SH_DEGREE_l_COEF_n    VEC3, the real SH coefficients of the 3DGS convention (l = 0..3)
 Accessors may be of any component type glTF allows, normalised integers included, and sparse. The extension's
 `colorSpace` is srgb_rec709_display (the default) or lin_rec709_display. A primitive may instead carry its
-Gaussians as SPZ bytes in a buffer view (`KHR_gaussian_splatting_compression_spz`, or its `_2` revision).
+Gaussians as SPZ bytes in a buffer view (`KHR_gaussian_splatting_compression_spz`, or its `_2` revision, which the
+writer writes): the stream is unpacked in LUF axes (x left, y up, z front), as the extension prescribes, which is
+SPZ's own RUB turned half about y; the primitive's accessors then hold no data, only the count.
 Every primitive is placed by its node's world transform, and the primitives of the scene are concatenated.
 glTF's axes (x right, y up, z toward the viewer) are turned into the 3DGS PLY convention (RDF), as SPZ's are.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import struct
 from pathlib import Path
 
@@ -27,11 +30,15 @@ from ..cloud import GaussianCloud
 from ..transform import transform_cloud
 from .errors import SplatFileError
 from .files import write_atomically
-from .spz import decode_spz, turn_rub_rdf
+from .spz import decode_spz, encode_spz, turn_rdf_luf, turn_rub_rdf
 
 GLB_MAGIC = b"glTF"
 EXTENSION = "KHR_gaussian_splatting"
 SPZ_EXTENSIONS = ("KHR_gaussian_splatting_compression_spz", "KHR_gaussian_splatting_compression_spz_2")
+SPZ_EXTENSION = SPZ_EXTENSIONS[1]  # the one written
+COMPRESSIONS = ("none", "spz")
+# SPZ version of the streams written: gzip, the revision the extension names (SPZ library 2.0) and every reader takes.
+_SPZ_VERSION = 3
 PREFIX = EXTENSION + ":"
 SRGB, LINEAR = "srgb_rec709_display", "lin_rec709_display"
 COLOUR_SPACES = (SRGB, LINEAR)
@@ -201,11 +208,18 @@ class _Document:
                            for e in [(extension.get("extensions") or {}).get(name)
                                      or (primitive.get("extensions") or {}).get(name)] if isinstance(e, dict)),
                           None)
+        attributes = primitive.get("attributes")
         if compressed is not None:
             name, spz = compressed
             view = self.buffer_view(spz.get("bufferView"), f"{where} extension '{name}' field 'bufferView'")
-            return turn_rub_rdf(decode_spz(bytes(view), self.source))  # back to glTF's axes
-        attributes = primitive.get("attributes")
+            # The extension unpacks the stream in LUF axes, a half turn about y from SPZ's own RUB.
+            cloud = turn_rdf_luf(decode_spz(bytes(view), self.source))
+            if isinstance(attributes, dict) and "POSITION" in attributes:
+                accessor = self.item("accessors", attributes["POSITION"], f"{where} attribute 'POSITION'")
+                if accessor.get("count") != len(cloud):
+                    self.fail(f"{where} attribute 'POSITION'", f"accessor count {accessor.get('count')!r}, the "
+                                                               f"SPZ stream holds {len(cloud)} points")
+            return cloud
         if not isinstance(attributes, dict):
             self.fail(where, "field 'attributes' is missing")
         required = ("POSITION", PREFIX + "ROTATION", PREFIX + "SCALE", PREFIX + "OPACITY",
@@ -351,33 +365,50 @@ def _interleaved(coefficients: list[np.ndarray], block: int = 1 << 14) -> np.nda
 
 # ------------------------------------------------------------------------------------------------- writing
 
-def write_glb(cloud: GaussianCloud, path, *, colour_space: str = SRGB) -> None:
-    """Write the cloud as a .glb: one POINTS primitive with float accessors, atomically."""
+def write_glb(cloud: GaussianCloud, path, *, colour_space: str = SRGB, compress: str = "none") -> None:
+    """Write the cloud as a .glb, atomically: one POINTS primitive with float accessors, or with compress="spz" its
+    Gaussians as one SPZ stream (KHR_gaussian_splatting_compression_spz_2, SPZ's quantisation and defaults)."""
     if colour_space not in COLOUR_SPACES:
         raise SplatFileError(path, f"colour space {colour_space!r} is not one of {', '.join(COLOUR_SPACES)}")
+    if compress not in COMPRESSIONS:
+        raise SplatFileError(path, f"compression {compress!r} is not one of {', '.join(COMPRESSIONS)}")
     gltf = turn_rub_rdf(cloud)
+    extension = {"kernel": "ellipse", "colorSpace": colour_space}
+    used, required = [EXTENSION], []
+    if compress == "spz":
+        spz_stream = encode_spz(turn_rdf_luf(gltf), os.fspath(path), version=_SPZ_VERSION)
+        gltf = turn_rdf_luf(decode_spz(spz_stream, os.fspath(path)))  # what a reader gets, for POSITION's bounds
+        extension["extensions"] = {SPZ_EXTENSION: {"bufferView": 0}}
+        used.append(SPZ_EXTENSION)
+        required.append(SPZ_EXTENSION)  # the accessors hold no data of their own
     columns = {"POSITION": gltf.means, PREFIX + "ROTATION": gltf.rotations[:, [1, 2, 3, 0]],
                PREFIX + "SCALE": gltf.scales, PREFIX + "OPACITY": gltf.opacities[:, None]}
     for k in range(gltf.sh.shape[1]):
         degree = int(np.sqrt(k))
         columns[f"{PREFIX}SH_DEGREE_{degree}_COEF_{k - degree * degree}"] = gltf.sh[:, k]
     binary, views, accessors, attributes = bytearray(), [], [], {}
+    if compress == "spz":
+        views.append({"buffer": 0, "byteOffset": 0, "byteLength": len(spz_stream)})
+        binary += spz_stream
     for name, values in columns.items():
         values = np.ascontiguousarray(values, "<f4")
         width = values.shape[1]
-        accessor = {"bufferView": len(views), "componentType": _FLOAT, "count": len(values),
-                    "type": "SCALAR" if width == 1 else f"VEC{width}"}
+        accessor = {"componentType": _FLOAT, "count": len(values), "type": "SCALAR" if width == 1 else f"VEC{width}"}
         if name == "POSITION" and len(values):  # glTF requires POSITION's bounds
             accessor |= {"min": values.min(0).tolist(), "max": values.max(0).tolist()}
-        views.append({"buffer": 0, "byteOffset": len(binary), "byteLength": values.nbytes})
+        if compress == "none":
+            accessor["bufferView"] = len(views)
+            views.append({"buffer": 0, "byteOffset": len(binary), "byteLength": values.nbytes})
+            binary += values.tobytes()
         attributes[name] = len(accessors)
         accessors.append(accessor)
-        binary += values.tobytes()
-    document = {"asset": {"version": "2.0", "generator": "splatray"}, "extensionsUsed": [EXTENSION],
+    document = {"asset": {"version": "2.0", "generator": "splatray"}, "extensionsUsed": used,
                 "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-                "meshes": [{"primitives": [{"mode": POINTS, "attributes": attributes, "extensions": {
-                    EXTENSION: {"kernel": "ellipse", "colorSpace": colour_space}}}]}],
+                "meshes": [{"primitives": [{"mode": POINTS, "attributes": attributes,
+                                            "extensions": {EXTENSION: extension}}]}],
                 "buffers": [{"byteLength": len(binary)}], "bufferViews": views, "accessors": accessors}
+    if required:
+        document["extensionsRequired"] = required
     write_atomically(path, lambda stream: stream.write(glb_bytes(document, bytes(binary))))
 
 

@@ -1,8 +1,10 @@
-"""Niantic SPZ: versions 2 and 3 (one gzip stream) and version 4 (a plain header, then one zstd stream per
-attribute). All integers little endian.
+"""Niantic SPZ: versions 2 and 3 (one gzip stream, or the same bytes uncompressed) and version 4 (a plain header,
+then one zstd stream per attribute). All integers little endian.
 
 Versions 2-3, gzip of: a 16-byte header (u32 magic 0x5053474e "NGSP", u32 version, u32 numPoints, u8 shDegree,
 u8 fractionalBits, u8 flags, u8 reserved), then the attributes of all points, one attribute after the other.
+Uncompressed, a file is those bytes as they are (it starts with "NGSP", as version 4 does; the version tells them
+apart).
 Version 4: a 32-byte header (magic, version, numPoints, shDegree, fractionalBits, flags as above, u8
 numStreams, u32 tocByteOffset, 12 reserved bytes), optional vendor extensions up to tocByteOffset, a table of
 contents of numStreams (u64 compressed size, u64 uncompressed size), then the zstd streams back to back, one
@@ -48,10 +50,6 @@ NGSP_MAGIC = MAGIC.to_bytes(4, "little")
 LEGACY_VERSIONS = (2, 3)
 NGSP_VERSIONS = (4,)
 COLOR_SCALE = 0.15
-RUB_TO_RDF = np.diag([1.0, -1.0, -1.0, 1.0])
-# Under that turn each real SH basis function keeps or flips its sign: exact, unlike a general rotation.
-_TURN_SH_SIGNS = np.concatenate([[1.0]] + [np.round(np.diag(m)) for m in
-                                           sh_rotation_matrices(RUB_TO_RDF[:3, :3], 3)]).astype(np.float32)
 
 _LEGACY_HEADER = struct.Struct("<3I4B")
 _NGSP_HEADER = struct.Struct("<3I4BI12x")
@@ -86,27 +84,43 @@ def decode_spz(data: bytes, source: str) -> GaussianCloud:
     if data[:2] == GZIP_MAGIC:
         header, attributes = _read_gzip(data, source)
     elif data[:4] == NGSP_MAGIC:
-        header, attributes = _read_ngsp(data, source)
+        version = int.from_bytes(data[4:8], "little")
+        header, attributes = (_read_uncompressed if version in LEGACY_VERSIONS else _read_ngsp)(data, source)
     else:
         raise SplatFileError(source, f"wrong magic bytes {data[:4].hex()}: an SPZ file is a gzip stream (1f8b) "
                          "or starts with 'NGSP'")
     return _unpack(header, attributes, source)
 
 
-def turn_rub_rdf(cloud: GaussianCloud) -> GaussianCloud:
-    """The cloud turned 180 degrees about x, RUB <-> RDF (its own inverse), exactly: signs flip, nothing rounds."""
-    return GaussianCloud(cloud.means * _TURN_AXES, cloud.scales, _turn_rotations(cloud.rotations), cloud.opacities,
-                         cloud.sh * _TURN_SH_SIGNS[:cloud.sh.shape[1], None], source=cloud.source)
+class _HalfTurn:
+    """The 180-degree turn about one axis, applied exactly: every position, quaternion component and SH coefficient
+    keeps or flips its sign (each real SH basis function is even or odd under it), nothing rounds."""
+
+    # Per axis: the quaternion (w, x, y, z) of a Gaussian's rotation R after the turn T, T R = (axis as a pure
+    # quaternion) q, as a permutation and signs of q's components.
+    _QUATERNIONS = {0: ([1, 0, 3, 2], [-1, 1, -1, 1]), 1: ([2, 3, 0, 1], [-1, 1, 1, -1]),
+                    2: ([3, 2, 1, 0], [-1, -1, 1, 1])}
+
+    def __init__(self, axis: int):
+        self.axes = np.where(np.arange(3) == axis, 1, -1).astype(np.float32)
+        self.order, signs = self._QUATERNIONS[axis]
+        self.quaternion_signs = np.float32(signs)
+        self.sh_signs = np.concatenate([[1.0]] + [np.round(np.diag(m)) for m in sh_rotation_matrices(
+            np.diag(self.axes.astype(np.float64)), 3)]).astype(np.float32)
+
+    def rotations(self, rotations: np.ndarray) -> np.ndarray:
+        return rotations[:, self.order] * self.quaternion_signs
+
+    def __call__(self, cloud: GaussianCloud) -> GaussianCloud:
+        return GaussianCloud(cloud.means * self.axes, cloud.scales, self.rotations(cloud.rotations), cloud.opacities,
+                             cloud.sh * self.sh_signs[:cloud.sh.shape[1], None], source=cloud.source)
 
 
-_TURN_AXES = np.float32([1, -1, -1])
-
-
-def _turn_rotations(rotations: np.ndarray) -> np.ndarray:
-    """Quaternions (w,x,y,z) under the turn: a Gaussian's rotation R becomes T R (T the turn), which as a
-    quaternion is (0, 1, 0, 0) q."""
-    w, x, y, z = rotations.T
-    return np.stack([-x, w, -z, y], axis=1)
+# RUB <-> RDF (SPZ's and glTF's axes <-> the 3DGS PLY's) is the turn about x; RDF <-> LUF (the axes in which an SPZ
+# stream inside glTF is unpacked, KHR_gaussian_splatting_compression_spz_2) the turn about z. Each is its own inverse.
+_ABOUT_X = _HalfTurn(0)
+turn_rub_rdf = _ABOUT_X
+turn_rdf_luf = _HalfTurn(2)
 
 
 def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
@@ -131,12 +145,32 @@ def _read_gzip(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
     if len(payload) < needed:
         raise SplatFileError(source, f"header field 'numPoints': {count} points need {needed} bytes of "
                                      f"attributes, the stream holds {len(payload)} (truncated, or the count is wrong)")
-    # Any bytes after the attributes are vendor extensions: not read.
+    return header, _split(payload, sizes)
+
+
+def _read_uncompressed(data: bytes, source: str) -> tuple[_Header, dict[str, bytes]]:
+    """Versions 2-3 without the gzip stream: the same header and attributes, stored as they are."""
+    if len(data) < _LEGACY_HEADER.size:
+        raise SplatFileError(source, f"header: the file holds {len(data)} bytes, the header needs "
+                                     f"{_LEGACY_HEADER.size} (truncated)")
+    magic, version, count, sh_degree, fractional_bits, _flags, _reserved = _LEGACY_HEADER.unpack_from(data)
+    header = _checked_header(magic, version, LEGACY_VERSIONS, count, sh_degree, fractional_bits, source)
+    sizes = header.attribute_sizes()
+    payload = memoryview(data)[_LEGACY_HEADER.size:]
+    if len(payload) < sum(sizes.values()):
+        raise SplatFileError(source, f"header field 'numPoints': {count} points need {sum(sizes.values())} bytes "
+                                     f"of attributes, the file holds {len(payload)} after its header (truncated, or "
+                                     "the count is wrong)")
+    return header, _split(payload, sizes)
+
+
+def _split(payload, sizes: dict[str, int]) -> dict[str, bytes]:
+    """The attributes of versions 2-3, one after the other; any bytes after them are vendor extensions (not read)."""
     attributes, offset = {}, 0
     for name, size in sizes.items():
         attributes[name] = payload[offset:offset + size]
         offset += size
-    return header, attributes
+    return attributes
 
 
 def _read_ngsp(data: bytes, source: str) -> tuple[_Header, dict[str, bytes | bytearray]]:
@@ -174,9 +208,10 @@ def _checked_header(magic, version, versions, count, sh_degree, fractional_bits,
     if magic != MAGIC:
         raise SplatFileError(source, f"header field 'magic': 0x{magic:08x}, expected 0x{MAGIC:08x} ('NGSP')")
     if version not in versions:
-        kind = "a gzip" if versions == LEGACY_VERSIONS else "an NGSP"
-        raise SplatFileError(source, f"header field 'version': {version} is not supported in {kind} SPZ "
-                         f"(supported: {', '.join(map(str, versions))})")
+        supported = "2, 3" if versions == LEGACY_VERSIONS else "2 and 3 uncompressed, 4 with zstd streams"
+        raise SplatFileError(source, f"header field 'version': {version} is not supported in "
+                                     f"{'a gzip' if versions == LEGACY_VERSIONS else 'an NGSP'} SPZ "
+                                     f"(supported: {supported})")
     if sh_degree > 3:
         raise SplatFileError(source, f"header field 'shDegree': {sh_degree} is not supported (0..3)")
     return _Header(version, count, sh_degree, fractional_bits)
@@ -212,12 +247,12 @@ def _unpack(header: _Header, attributes: dict[str, bytes], source: str) -> Gauss
     # same arithmetic takes twice as long (1 M Gaussians at SH 3: 0.78 s against 0.43 s).
     rest = np.frombuffer(attributes["sh"], np.uint8).reshape(n, count - 1, 3).astype(np.float32)
     rest -= 128.0
-    rest *= _TURN_SH_SIGNS[1:count, None] / 128.0  # band 0 keeps its sign
+    rest *= _ABOUT_X.sh_signs[1:count, None] / 128.0  # band 0 keeps its sign
     sh = np.concatenate([dc[np.frombuffer(attributes["colors"], np.uint8).reshape(n, 1, 3)], rest], axis=1)
     return GaussianCloud(
-        _fixed_point_positions(attributes["positions"], n, header.fractional_bits) * _TURN_AXES,
+        _fixed_point_positions(attributes["positions"], n, header.fractional_bits) * _ABOUT_X.axes,
         exp_f32(codes / 16.0 - 10.0)[np.frombuffer(attributes["scales"], np.uint8).reshape(n, 3)],
-        _turn_rotations(_rotations(attributes["rotations"], n, header.version)),
+        _ABOUT_X.rotations(_rotations(attributes["rotations"], n, header.version)),
         (codes / 255.0).astype(np.float32)[np.frombuffer(attributes["alphas"], np.uint8)],
         sh, source=source)
 
