@@ -72,25 +72,28 @@ def _half(value: float) -> bytes:
 
 
 def test_level_1_buckets_and_half_floats_from_hand_written_bytes(tmp_path):
-    # Section 0: bucket size 1, two full buckets centred at (10, 20, 30) and (-1, 0, 1), block size 5, the
-    # default scale range 32767 (0 in the header): a centre u16 code u means (u - 32767) * 2.5 / 32767 + bucket.
+    # Section 0: bucket size 2, a full bucket centred at (10, 20, 30) then a partially filled one (1 splat) at
+    # (-1, 0, 1), block size 5, the default scale range 32767 (0 in the header): a centre u16 code u means
+    # (u - 32767) * 2.5 / 32767 + its bucket's centre.
     def splat(centre, sh):
         return (struct.pack("<3H", *centre) + _half(1.0) + _half(0.5) + _half(2.0)
                 + _half(1.0) + _half(0.0) + _half(0.0) + _half(0.0) + bytes([0, 255, 0, 255]) + sh)
     sh = b"".join(_half(v) for v in (1.0, -1.0, 1 / 3, 0.0, 0.5, -0.25, 2.0, 0.125, -4.0))
-    first = struct.pack("<6f", 10, 20, 30, -1, 0, 1) + splat((32767, 65534, 0), sh) + splat((32767, 32767, 32767), sh)
+    middle = (32767, 32767, 32767)
+    first = (struct.pack("<I", 1) + struct.pack("<6f", 10, 20, 30, -1, 0, 1) + splat((32767, 65534, 0), sh)
+             + splat(middle, sh) + splat(middle, sh))
     # Section 1: one partially filled bucket holding 1 splat (its length first), scale range 1000, block size 2.
     second = struct.pack("<I", 1) + struct.pack("<3f", 5, 5, 5) + splat((1500, 500, 1000), sh)
-    data = _file(1, [({"count": 2, "sh_degree": 1, "bucket_size": 1, "buckets": 2, "block": 5.0, "bucket_bytes": 12,
-                       "full": 2}, first),
+    data = _file(1, [({"count": 3, "sh_degree": 1, "bucket_size": 2, "buckets": 2, "block": 5.0, "bucket_bytes": 12,
+                       "full": 1, "partial": 1}, first),
                      ({"count": 1, "sh_degree": 1, "bucket_size": 256, "buckets": 1, "block": 2.0,
                        "bucket_bytes": 12, "range": 1000, "partial": 1}, second)])
     cloud = load(_write(tmp_path, data))
-    np.testing.assert_allclose(cloud.means, [[10, 22.5, 27.5], [-1, 0, 1], [5.5, 4.5, 5]], atol=1e-6)
-    np.testing.assert_array_equal(cloud.scales, np.tile([1.0, 0.5, 2.0], (3, 1)))
-    np.testing.assert_array_equal(cloud.rotations, np.tile([1.0, 0, 0, 0], (3, 1)))
-    np.testing.assert_array_equal(cloud.opacities, [1.0] * 3)
-    np.testing.assert_allclose(cloud.sh[:, 0], np.tile([-0.5 / SH_C0, 0.5 / SH_C0, -0.5 / SH_C0], (3, 1)), rtol=1e-6)
+    np.testing.assert_allclose(cloud.means, [[10, 22.5, 27.5], [10, 20, 30], [-1, 0, 1], [5.5, 4.5, 5]], atol=1e-6)
+    np.testing.assert_array_equal(cloud.scales, np.tile([1.0, 0.5, 2.0], (4, 1)))
+    np.testing.assert_array_equal(cloud.rotations, np.tile([1.0, 0, 0, 0], (4, 1)))
+    np.testing.assert_array_equal(cloud.opacities, [1.0] * 4)
+    np.testing.assert_allclose(cloud.sh[:, 0], np.tile([-0.5 / SH_C0, 0.5 / SH_C0, -0.5 / SH_C0], (4, 1)), rtol=1e-6)
     # 1/3 as a half float is 0x3555 = 0.333251953125; the rest are exact.
     np.testing.assert_array_equal(cloud.sh[0, 1:], [[1.0, 0.0, 2.0], [-1.0, 0.5, 0.125], [0.333251953125, -0.25, -4.0]])
 
