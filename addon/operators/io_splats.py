@@ -1,4 +1,7 @@
-"""File > Import > Gaussian Splats and File > Export > Gaussian Splats (3DGS PLY)."""
+"""File > Import > Gaussian Splats (every format splatray reads: PLY, compressed PLY, .splat, SPZ, SOG, glTF / glb,
+.ksplat) and File > Export > Gaussian Splats (every format it writes: PLY, compressed PLY, SPZ, SOG, glb; the
+suffix picks it). The file filters, the drop handler's extensions and the menu labels come from splatray's
+FORMATS table; export writes each format's defaults."""
 
 from __future__ import annotations
 
@@ -22,8 +25,8 @@ EXPORT_AXES_ITEMS = ((("AUTO", "As Imported", "The axes of the file the first ob
 
 
 class SPLATRAY_OT_import_splats(bpy.types.Operator, ImportHelper):
-    """Import Gaussian splat files (3DGS PLY, compressed PLY, .splat, SPZ) as Gaussian objects: native splats
-    where Blender has them (5.3 and later), else mesh clouds"""
+    """Import Gaussian splat files (PLY, compressed PLY, .splat, SPZ, SOG, glTF, .ksplat) as Gaussian objects:
+    native splats where Blender has them (5.3 and later), else mesh clouds"""
 
     bl_idname = "splatray.import_splats"
     bl_label = "Import Gaussian Splats"

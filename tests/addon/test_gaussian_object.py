@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -53,6 +56,27 @@ def test_import_converts_to_blender_axes(bpy_scene, addon, name):
     colour = np.empty(len(obj.data.vertices) * 4, np.float32)
     obj.data.attributes["color"].data.foreach_get("color", colour)
     np.testing.assert_allclose(colour.reshape(-1, 4)[:, :3], expected.colors, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["scene.ksplat", "scene_spz.glb"])
+def test_import_of_formats_written_here(bpy_scene, addon, tmp_path, name):
+    """The formats with no file in the test data: a .ksplat from the tests' encoder, a glb with an SPZ stream;
+    the importer's filter, drop handler and menu list the suffix (from splatray's FORMATS)."""
+    import bpy
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "native"))
+    from io_fixtures import encode_ksplat
+    cloud = sr.load(SPLATS / "sh3_generated.ply").subset(np.arange(300))
+    path = tmp_path / name
+    if path.suffix == ".ksplat":
+        path.write_bytes(encode_ksplat(cloud.with_sh_degree(2), 1)[0])
+    else:
+        sr.save(cloud, path, compress="spz")
+    obj = import_splats(bpy, path)
+    assert_clouds_close(addon.gaussian_object.read_cloud(obj.data), transform_cloud(sr.load(path), RDF_TO_BLENDER))
+    io_splats = addon.operators.io_splats
+    assert f"*{path.suffix}" in io_splats.FILE_GLOB.split(";")
+    assert path.suffix in io_splats.SPLATRAY_FH_splats.bl_file_extensions.split(";")
+    assert path.suffix in io_splats.formats.menu_label()
 
 
 def test_import_keeping_file_axes_is_bit_exact(bpy_scene, addon):

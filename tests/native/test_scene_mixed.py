@@ -1,4 +1,4 @@
-"""Gaussians and meshes in one scene, on seal.splat (../shared/data/splats), and mesh hits against embreex.
+"""Gaussians and meshes in one scene, on seal.splat (tests/data/splats), and mesh hits against embreex.
 
 The seal is 3DGS data (RDF: y down, z forward); it is placed Z-up with splatray.transform.RDF_TO_BLENDER as
 its instance matrix, and cropped to its central box so that the tests can put meshes clear of every Gaussian.
