@@ -247,11 +247,12 @@ def long_run(minutes: float, names: list[str], out: Path, seed: int) -> dict:
                     totals[key] += report[key]
                 totals["bad"] += report["bad"]
                 if report["crash"]:
-                    kept = out.parent / f"crash_{name}_{batch}_{report['crash']['file']}"
-                    source = folder / report["crash"]["file"]
-                    if source.is_file():
-                        kept.write_bytes(source.read_bytes())
-                    totals["crashes"].append(report["crash"] | {"kept": str(kept)})
+                    # A child that died between files (at start-up or exit) names none: the crash is kept unnamed.
+                    victim = report["crash"]["file"]
+                    kept = out.parent / f"crash_{name}_{batch}_{victim}" if victim else None
+                    if kept is not None and (folder / victim).is_file():
+                        kept.write_bytes((folder / victim).read_bytes())
+                    totals["crashes"].append(report["crash"] | {"kept": str(kept) if kept else None})
                 subprocess.run(["rm", "-rf", str(folder)], check=False)
                 batch += 1
                 _write_report(out, minutes, seed, summary | {name: totals})  # a stopped run keeps its findings
