@@ -1,5 +1,6 @@
 """.ksplat (GaussianSplats3D's SplatBuffer) read at its three compression levels: small files written byte by byte
-from the layout, their values computed by hand; real data through an encoder written from the same layout
+from the layout, their values computed by hand; files written by GaussianSplats3D's own generator
+(tests/data/splats/ksplat), against their source; real data through an encoder written from the same layout
 (tests/native/io_fixtures.py), within each level's quantisation; and malformed headers."""
 
 from __future__ import annotations
@@ -115,6 +116,47 @@ def test_level_2_eight_bit_sh_in_the_header_range_or_the_default(tmp_path):
     np.testing.assert_allclose(default.sh[0, 1, 1], 0.5, rtol=1e-6)
     # The rotation was written as w x y z = 0, 0, 0, 1.
     np.testing.assert_array_equal(ranged.rotations, [[0.0, 0.0, 0.0, 1.0]])
+
+
+def _source_of_the_reference_files(data_dir) -> GaussianCloud:
+    """The 240 Gaussians of sh3_generated.ply nearest its median position, at SH 2: what GaussianSplats3D's generator
+    was given to write tests/data/splats/ksplat/ (its README)."""
+    cloud = load(data_dir / "splats" / "sh3_generated.ply")
+    distance = np.linalg.norm(cloud.means - np.median(cloud.means, axis=0), axis=1)
+    return cloud.subset(np.sort(np.argsort(distance)[:240])).with_sh_degree(2)
+
+
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test_files_written_by_gaussiansplats3d_hold_their_source(data_dir, level):
+    """An independent writer: GaussianSplats3D's own generator. Each Gaussian is found in the source by its
+    position, and every field must be the source's within what the level keeps."""
+    path = data_dir / "splats" / "ksplat" / f"sh3_240_level{level}.ksplat"
+    got, source = _unsanitized(path), _source_of_the_reference_files(data_dir)
+    # The generator drops Gaussians whose opacity byte floor(255 opacity) is 0.
+    kept = np.floor(source.opacities.astype(np.float64) * 255) >= 1
+    assert len(got) == kept.sum() == 230 and got.sh_degree == 2
+    distance = np.linalg.norm(got.means[:, None].astype(np.float64) - source.means[None], axis=2)
+    want = source.subset(distance.argmin(axis=1))
+    assert len(set(distance.argmin(axis=1))) == len(got)
+    # Level 0 keeps float32 positions and scales exactly; 1-2 a 16-bit grid of block 100 / 2 / 32767 in their bucket
+    # and half-float scales.
+    np.testing.assert_allclose(got.means, want.means, rtol=0, atol=0 if level == 0 else 50 / 32767 / 2 + 1e-4)
+    np.testing.assert_allclose(got.scales, want.scales, rtol=0 if level == 0 else 2 ** -11)
+    unit = want.rotations / np.linalg.norm(want.rotations.astype(np.float64), axis=1, keepdims=True)
+    np.testing.assert_allclose(got.rotations, unit, atol=1e-7 if level == 0 else 2 ** -11)
+    # Colour and opacity bytes: floor(255 (0.5 + SH_C0 f_dc)) and floor(255 opacity), clamped to 0..255.
+    colour = np.clip(np.floor((0.5 + SH_C0 * want.sh[:, 0].astype(np.float64)) * 255), 0, 255)
+    np.testing.assert_allclose(got.sh[:, 0], (colour / 255 - 0.5) / SH_C0, atol=1e-5)
+    np.testing.assert_allclose(got.opacities, np.floor(want.opacities.astype(np.float64) * 255) / 255, atol=1e-7)
+    if level == 0:
+        np.testing.assert_array_equal(got.sh[:, 1:], want.sh[:, 1:])
+    elif level == 1:
+        np.testing.assert_allclose(got.sh[:, 1:], want.sh[:, 1:], rtol=2 ** -11, atol=2 ** -24)
+    else:  # 8 bits over the header's minSH..maxSH, floored
+        low, high = struct.unpack_from("<2f", path.read_bytes(), 36)
+        clipped = np.clip(want.sh[:, 1:].astype(np.float64), low, high)
+        error = clipped - got.sh[:, 1:]
+        assert error.min() > -1e-5 and error.max() < (high - low) / 255 + 1e-5
 
 
 @pytest.fixture(scope="module")
