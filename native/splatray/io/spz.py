@@ -93,13 +93,12 @@ def decode_spz(data: bytes, source: str) -> GaussianCloud:
 
 
 class _HalfTurn:
-    """The 180-degree turn about one axis, applied exactly: every position, quaternion component and SH coefficient
+    """The 180-degree turn about the x or the z axis, applied exactly: every position, quaternion component and SH coefficient
     keeps or flips its sign (each real SH basis function is even or odd under it), nothing rounds."""
 
     # Per axis: the quaternion (w, x, y, z) of a Gaussian's rotation R after the turn T, T R = (axis as a pure
     # quaternion) q, as a permutation and signs of q's components.
-    _QUATERNIONS = {0: ([1, 0, 3, 2], [-1, 1, -1, 1]), 1: ([2, 3, 0, 1], [-1, 1, 1, -1]),
-                    2: ([3, 2, 1, 0], [-1, -1, 1, 1])}
+    _QUATERNIONS = {0: ([1, 0, 3, 2], [-1, 1, -1, 1]), 2: ([3, 2, 1, 0], [-1, -1, 1, 1])}
 
     def __init__(self, axis: int):
         self.axes = np.where(np.arange(3) == axis, 1, -1).astype(np.float32)
