@@ -112,7 +112,8 @@ def _add_convert_parser(subparsers) -> None:
         for option in format_.options:
             flag = f"--{format_.name.replace('_', '-')}-{option.name.replace('_', '-')}"
             p.add_argument(flag, *filter(None, [option.alias]), type=option.type, default=option.default,
-                           choices=option.choices or None, dest=f"{format_.name}.{option.name}", help=f"{format_.label}: {option.help}")
+                           choices=option.choices or None, dest=f"{format_.name}.{option.name}",
+                           help=f"{format_.label}: {option.help}")
     p.set_defaults(run=_run_convert)
 
 

@@ -193,7 +193,7 @@ def _ksplat_section(cloud, part, level, degree, rest, block_size, bucket_size, s
     elif n:
         sizes = [bucket_size] * full + partial
         scale_range = 32767
-        offsets = (means[order] - np.repeat(centres.astype(np.float64), sizes, axis=0)) * (scale_range / (block_size / 2))
+        offsets = (means[order] - np.repeat(centres.astype(np.float64), sizes, axis=0)) * scale_range / (block_size / 2)
         splats["center"] = np.clip(np.round(offsets) + scale_range, 0, 2 * scale_range + 1)
     q = cloud.rotations[index].astype(np.float64)
     splats["scale"] = cloud.scales[index]

@@ -464,8 +464,9 @@ def test_glb_writer_with_spz_compression(sh3, tmp_path):
     view = document["bufferViews"][primitive["extensions"]["KHR_gaussian_splatting"]["extensions"][name]["bufferView"]]
     stream = binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
     assert stream[:2] == b"\x1f\x8b"  # SPZ version 3: one gzip stream
-    for accessor in primitive["attributes"].values():
-        assert document["accessors"][accessor]["count"] == len(sh3) and "bufferView" not in document["accessors"][accessor]
+    for index in primitive["attributes"].values():
+        accessor = document["accessors"][index]
+        assert accessor["count"] == len(sh3) and "bufferView" not in accessor
     (tmp_path / "stream.spz").write_bytes(stream)
     got = load(tmp_path / "out.glb")
     expected = _luf_unpacked(load(tmp_path / "stream.spz"))

@@ -93,8 +93,8 @@ def decode_spz(data: bytes, source: str) -> GaussianCloud:
 
 
 class _HalfTurn:
-    """The 180-degree turn about the x or the z axis, applied exactly: every position, quaternion component and SH coefficient
-    keeps or flips its sign (each real SH basis function is even or odd under it), nothing rounds."""
+    """The 180-degree turn about the x or the z axis, applied exactly: every position, quaternion component and SH
+    coefficient keeps or flips its sign (each real SH basis function is even or odd under it), nothing rounds."""
 
     # Per axis: the quaternion (w, x, y, z) of a Gaussian's rotation R after the turn T, T R = (axis as a pure
     # quaternion) q, as a permutation and signs of q's components.
