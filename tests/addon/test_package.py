@@ -128,8 +128,11 @@ def test_the_zip_carries_the_engine_and_every_dependency_for_each_python():
         distribution = re.sub(r"[-_.]+", "_", package).lower()
         own = [w.split("-") for w in wheels if w.split("-")[0].lower() == distribution]
         for tag in PYTHON_TAGS:
-            # a wheel's python tag names the interpreters it runs on: cp313, or py3 for pure Python
-            assert any(tag in parts[2].split(".") or parts[2] == "py3" for parts in own), (package, tag, wheels)
+            # a wheel's python tag names the interpreters it runs on: cp313, or py3 for pure Python; with the
+            # stable ABI (abi3), cp311 names every CPython from 3.11 on
+            assert any(tag in parts[2].split(".") or parts[2] == "py3"
+                       or (parts[3] == "abi3" and int(parts[2][2:]) <= int(tag[2:])) for parts in own), \
+                (package, tag, wheels)
 
 
 @needs_zip

@@ -8,7 +8,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
 from .lens import IdealCameras, Lens
 from .views import View
@@ -40,6 +39,8 @@ UPRIGHT = {
 
 
 def _read_buffer(path: Path, orient: bool) -> np.ndarray:
+    import OpenImageIO as oiio  # here, not at import: the add-on reads TrainConfig where Blender lacks it (4.2)
+
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
     image = oiio.ImageInput.open(os.fspath(path), config)
