@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian packages the build needs, only those missing (Debian 12: Embree 3; Debian 13: Embree 4).
 set -euo pipefail
-packages=(libembree-dev libtbb-dev cmake g++)
+packages=(libembree-dev libtbb-dev cmake g++ nodejs)  # nodejs: tests/farm runs the Flamenco job type
 missing=()
 for p in "${packages[@]}" "$@"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -78,6 +78,32 @@ def load_addon(root: Path):
     return module
 
 
+def _inside_blender_scripts(entry: str) -> bool:
+    parts = Path(entry).parts
+    return "scripts" in parts and "bpy" in parts[:parts.index("scripts")]
+
+
+def addon_module(root: str, name: str):
+    """The add-on's module addon.<name>, the add-on loaded from `root` (what a Dask task does on its worker)."""
+    if "bpy" not in sys.modules:
+        # A worker process spawned by a client that imported bpy inherits its sys.path, where Blender's
+        # scripts/modules folder (bpy's Python half) shadows the bpy module itself.
+        sys.path[:] = [entry for entry in sys.path if not _inside_blender_scripts(entry)]
+        importlib.import_module("bpy")
+    package = load_addon(Path(root))
+    return importlib.import_module(f"{package.__name__}.addon.{name}")
+
+
+# Dask tasks (addon/farm.py submits them): functions of an importable module, unlike the add-on's, which each
+# worker loads from the client's path.
+def render_chunk(root: str, *args):
+    return addon_module(root, "farm").render_chunk(*args)
+
+
+def render_slice(root: str, *args):
+    return addon_module(root, "farm").render_slice(*args)
+
+
 def main(argv=None) -> int:
     try:
         has_bpy = importlib.util.find_spec("bpy") is not None

@@ -1,5 +1,6 @@
 """Command line: `python -m splatray render SCENE --out image.exr|png [camera and render options]`,
-`python -m splatray convert IN OUT [--sh-degree D] [format options]` and `python -m splatray info FILE`."""
+`python -m splatray convert IN OUT [--sh-degree D] [format options]`, `python -m splatray info FILE`, `python -m
+splatray train DATA --out DIR` and `python -m splatray sweep DATA --grid OPTION=V1,V2 --out DIR [--cluster ...]`."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from .io.formats import by_suffix, suffixes, writable
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .scene import COLOR_SPACES, Scene
 from .train.cli import add_train_parser
+from .train.sweep import add_sweep_parser
 
 
 _READ_FORMATS = ", ".join(f"{f.label} {'/'.join(f.suffixes)}" for f in FORMATS)
@@ -175,10 +177,11 @@ def main(argv=None) -> int:
     _add_convert_parser(subparsers)
     _add_info_parser(subparsers)
     add_train_parser(subparsers)
+    add_sweep_parser(subparsers)
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, OSError) as error:
+    except (ValueError, OSError, RuntimeError) as error:
         print(f"splatray: error: {error}", file=sys.stderr)
         return 1
     except (KeyboardInterrupt, RenderCancelled):
