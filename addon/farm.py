@@ -48,9 +48,10 @@ def render_on_cluster(blend, frames, out_dir, engine, image_format, spec: str, *
     if not frames:
         print("splatray.blender: every frame is already in", out_dir)
         return
-    if split > 1 and split_by == "samples" and scene.splatray.samples < split:
-        raise ValueError(f"--split {split} --split-by samples: the scene renders {scene.splatray.samples} samples, "
-                         "fewer than the slices")
+    if split > 1 and split_by == "samples" and scene.splatray.samples < 2 * split:
+        # A render of one sample traces each pixel's centre (no antialiasing): every slice takes two or more.
+        raise ValueError(f"--split {split} --split-by samples: the scene renders {scene.splatray.samples} samples; "
+                         f"each slice needs at least 2 ({2 * split} in all)")
     tag = uuid.uuid4().hex[:8]
     with cluster.connect(spec) as client:
         cluster.check_folder(client, out_dir)

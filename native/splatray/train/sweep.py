@@ -84,9 +84,12 @@ def _train_parser() -> argparse.ArgumentParser:
 
 def parse_train(argv: list[str]) -> argparse.Namespace:
     try:
-        return _train_parser().parse_args(argv)
+        args, unknown = _train_parser().parse_known_args(argv)
     except argparse.ArgumentError as error:
         raise ValueError(f"--grid: {error}") from None
+    if unknown:
+        raise ValueError(f"--grid: splatray train has no option {unknown[0]}")
+    return args
 
 
 def train_configuration(data: str, out: str, settings: dict[str, str], max_minutes: float | None) -> dict:
@@ -141,7 +144,7 @@ def run_sweep(args) -> int:
             bar.write(f"{name}: {scores['psnr']:.2f} dB, {scores['gaussians']:,} Gaussians, "
                       f"{scores['train_seconds'] / 60:.1f} min")
             write_reports(out, grid, [rows[n] for n in names if n in rows])
-        if args.cluster:
+        if args.cluster and todo:
             from .. import cluster
             with cluster.connect(args.cluster) as client:
                 cluster.check_folder(client, out)
