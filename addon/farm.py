@@ -5,8 +5,8 @@ The client opens the .blend once (for the frames and the output's extension), ch
 into DIR, and submits either chunks of frames (each opens the .blend once and renders its frames into DIR, each
 file written atomically) or, with --split N, slices of one frame (tiles: horizontal bands rendered as border
 renders; samples: the samples divided, each slice with its own seed), which come back as pixels and are merged
-here. The tasks are splatray.blender.render_chunk / render_slice: a module every worker can import, which loads
-this add-on (from the same path) and calls the functions below.
+here. The tasks are splatray.blender.render_chunk / render_slice (a module every worker can import): each runs
+the function of the same name below in a Blender process of its own, the add-on loaded from the client's path.
 """
 
 from __future__ import annotations
@@ -57,11 +57,11 @@ def render_on_cluster(blend, frames, out_dir, engine, image_format, spec: str, *
         cluster.check_folder(client, out_dir)
         with tqdm(total=len(frames), desc="render", unit="frame", dynamic_ncols=True) as bar:
             if split > 1:
-                failures = _render_split(client, bar, scene, blend, frames, out_dir, engine, image_format, split,
-                                         split_by, retries, tag)
+                failures = render_split(client, bar, scene, blend, frames, out_dir, engine, split, split_by,
+                                        retries, tag)
             else:
-                failures = _render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chunk,
-                                          retries, tag)
+                failures = render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chunk,
+                                         retries, tag)
     for leftover in out_dir.glob(f".*.{tag}-*.partial*"):  # what a killed worker was writing
         leftover.unlink(missing_ok=True)
     if failures:
@@ -69,7 +69,8 @@ def render_on_cluster(blend, frames, out_dir, engine, image_format, spec: str, *
                                      for f, error in failures))
 
 
-def _render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chunk, retries, tag):
+def render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chunk, retries, tag):
+    """Frames in chunks, a task each, written by the workers; [(frames, error)] of the chunks that failed."""
     from splatray import blender as launcher
     from splatray import cluster
 
@@ -86,7 +87,8 @@ def _render_chunks(client, bar, blend, frames, out_dir, engine, image_format, ch
     return [(item[2], cluster.describe_error(error)) for item, error in failed]
 
 
-def _render_split(client, bar, scene, blend, frames, out_dir, engine, image_format, split, split_by, retries, tag):
+def render_split(client, bar, scene, blend, frames, out_dir, engine, split, split_by, retries, tag):
+    """Each frame as `split` slice tasks, merged and written here; [([frame], error)] of the frames that failed."""
     from splatray import blender as launcher
     from splatray import cluster
 
@@ -118,13 +120,11 @@ def _render_split(client, bar, scene, blend, frames, out_dir, engine, image_form
 
 # ------------------------------------------------------------------------------------------ on a worker
 
-def render_chunk(blend, frames, out_dir, engine, image_format, tag) -> list[tuple]:
-    """A task: renders `frames` into out_dir with the worker's threads; [(frame, path, seconds, worker)]."""
-    from splatray import cluster
-    worker = cluster.worker_name()
+def render_chunk(blend, frames, out_dir, engine, image_format, tag, threads: int = 0, worker: str = "local") \
+        -> list[tuple]:
+    """A task: renders `frames` into out_dir with `threads`; [(frame, path, seconds, worker)]."""
     return [(frame, str(path), seconds, worker) for frame, path, seconds in
-            batch.render_file(blend, frames, out_dir, engine, image_format, log=None,
-                              threads=cluster.worker_threads(), tag=tag)]
+            batch.render_file(blend, frames, out_dir, engine, image_format, log=None, threads=threads, tag=tag)]
 
 
 def configure_slice(scene, split_by: str, index: int, count: int) -> int:
@@ -154,20 +154,19 @@ def batch_window(scene):
     return frame_window(scene.render)
 
 
-def render_slice(blend, frame, out_dir, engine, split_by, index, count, tag) -> dict:
+def render_slice(blend, frame, out_dir, engine, split_by, index, count, tag, threads: int = 0,
+                 worker: str = "local") -> dict:
     """A task: renders slice `index` of `count` of one frame; its Combined pixels (rows top-down, linear), the
     window they cover and the samples they took."""
     import time
 
     import OpenImageIO as oiio
-    from splatray import cluster
 
     start = time.perf_counter()
     scene = batch.open_scene(blend, engine, "EXR")
     scene.render.image_settings.media_type = "IMAGE"  # one RGBA layer: the Combined pass
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.image_settings.color_mode = "RGBA"
-    threads = cluster.worker_threads()
     if threads:
         scene.render.threads_mode, scene.render.threads = "FIXED", threads
     scene.frame_set(frame)
@@ -188,7 +187,7 @@ def render_slice(blend, frame, out_dir, engine, split_by, index, count, tag) -> 
         path.unlink(missing_ok=True)
     return dict(frame=frame, index=index, samples=samples, pixels=pixels, seconds=time.perf_counter() - start,
                 window=(window.full_width, window.full_height, window.x0, window.y0, window.width, window.height),
-                worker=cluster.worker_name())
+                worker=worker)
 
 
 # ------------------------------------------------------------------------------------------ merging

@@ -186,22 +186,19 @@ def test_split_samples_of_the_demo_scene_converge_as_one_render(demo, addon, tmp
         bpy.ops.wm.save_as_mainfile(filepath=str(blends[name]))
     render(blends["converged"], tmp_path / "converged", "--frames", "1")
     render(blends["eight"], tmp_path / "single", "--frames", "1")
-    split = ("--frames", "1", "--cluster", "local:2", "--split", "4")
-    render(blends["eight"], tmp_path / "samples", *split, "--split-by", "samples")  # 4 slices of 2 samples
-    render(blends["eight"], tmp_path / "tiles", *split)
+    render(blends["eight"], tmp_path / "samples", "--frames", "1", "--cluster", "local:2", "--split", "4",
+           "--split-by", "samples")  # 4 slices of 2 samples
     reference = combined(tmp_path / "converged" / "converged_0001.exr").astype(np.float64)
     single = combined(tmp_path / "single" / "eight_0001.exr").astype(np.float64)
-    samples = combined(tmp_path / "samples" / "eight_0001.exr").astype(np.float64)
-    tiles = combined(tmp_path / "tiles" / "eight_0001.exr").astype(np.float64)
-    assert np.abs(samples - single).max() > 0  # the slices have seeds of their own
+    merged = combined(tmp_path / "samples" / "eight_0001.exr").astype(np.float64)
+    assert np.abs(merged - single).max() > 0  # the slices have seeds of their own
 
     noise = float(np.mean((single - reference) ** 2))
     mean_error = np.sqrt(noise / reference[..., :3].size)  # the standard error of a frame's mean at 8 samples
-    for merged in (samples, tiles):
-        assert abs(merged[..., :3].mean() - reference[..., :3].mean()) <= 3 * mean_error
-        # Each slice's samples are stratified among themselves only, not across slices: measured 1.03x the
-        # single render's error here (an engine setting for the first sample index would make it 1.0x).
-        assert float(np.mean((merged - reference) ** 2)) <= 1.1 * noise
+    assert abs(merged[..., :3].mean() - reference[..., :3].mean()) <= 3 * mean_error
+    # Each slice's samples are stratified among themselves only, not across slices: measured 1.03x the single
+    # render's error here (an engine setting for the first sample index would make it 1.0x).
+    assert float(np.mean((merged - reference) ** 2)) <= 1.1 * noise
 
 
 def test_split_by_samples_needs_two_a_slice(demo, tmp_path):

@@ -1,0 +1,259 @@
+"""Rendering across worker processes with Dask (python -m splatray.blender render --cluster): throughput, the
+per-task overhead, --split of one frame, and a projection to 10 and 100 machines.
+
+    .venv/bin/python bench/bench_distributed.py                 # 16 demo frames, ~5 s each (25 %, 16 samples)
+    .venv/bin/python bench/bench_distributed.py --frames 8 --samples 8   # a reduced run
+    .venv/bin/python bench/bench_distributed.py --quick         # 4 frames at 12 %, into out/bench_quick/
+
+Measured, with the add-on loaded from this checkout and the tasks of addon/farm.py on LocalClusters:
+  throughput  the frames on 1 worker x 2 threads against 2 workers x 1 thread (frames per minute), each after
+              a warm-up frame on every worker (bpy imported, the .blend read once), chunks of 1 frame
+  overhead    what a task costs beyond its frames: (time of F one-frame tasks - time of one F-frame task) /
+              (F - 1) on 1 worker (scheduling, opening the .blend, the first sync and BVH of a task); and its
+              parts: a Dask round trip of an empty task, the scheduler's cost per task (1000 empty tasks), and
+              reading the .blend
+  split       one frame as 2 tiles on 2 workers x 1 thread, against one process with 1 and with 2 threads
+  projection  Amdahl: a shot of 250 frames on N machines like this one (docs/bench_distributed.md states the
+              assumptions)
+Writes bench_distributed.json, .md and .png into docs/ (or --out).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import common
+
+NAME = "bench_distributed"
+SHOT_FRAMES = 250
+
+
+def arguments():
+    parser = common.bench_parser(__doc__, "4 frames at 12 %, 4 samples, into out/bench_quick/")
+    parser.add_argument("--frames", type=int, default=16, help="frames of the throughput runs")
+    parser.add_argument("--percentage", type=int, default=25, help="the demo's resolution percentage (800x450)")
+    parser.add_argument("--samples", type=int, default=16, help="samples per pixel")
+    args = parser.parse_args()
+    if args.quick:
+        args.frames, args.percentage, args.samples = 4, 12, 4
+    return args
+
+
+def load_addon():
+    import importlib.util
+
+    import bpy  # noqa: F401 - Blender first
+    name = "splatray_addon"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, common.REPO_ROOT / "__init__.py",
+                                                      submodule_search_locations=[str(common.REPO_ROOT)])
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        module.register()
+    import importlib
+    importlib.import_module(f"{name}.addon.farm")  # imported on demand by the CLI
+    return sys.modules[f"{name}.addon"]
+
+
+def demo_blend(folder: Path, percentage: int, samples: int) -> Path:
+    import bpy
+    built = folder / "built.blend"
+    subprocess.run([sys.executable, str(common.REPO_ROOT / "demo_files" / "build_demo.py"),
+                    str(common.data_path("splats/seal.splat")), str(built)], check=True, capture_output=True,
+                   env=dict(os.environ, SPLATRAY_ADDON=str(common.REPO_ROOT)))
+    bpy.ops.wm.open_mainfile(filepath=str(built))
+    scene = bpy.context.scene
+    scene.render.resolution_percentage = percentage
+    scene.splatray.samples = samples
+    scene.splatray.use_animated_seed = True
+    blend = folder / "demo.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    return blend
+
+
+class Quiet:
+    """Stands in for the tqdm bar of the CLI."""
+    def update(self, *_):
+        pass
+
+    def set_postfix_str(self, *_):
+        pass
+
+    def write(self, *_):
+        pass
+
+
+def warm_up(client, addon, blend: str, out: Path) -> None:
+    """One frame on every worker: bpy imported and the add-on registered there before the clock starts."""
+    from splatray import blender as launcher
+    futures = [client.submit(launcher.render_chunk, addon.farm.addon_root(), blend, [1], str(out), "SPLATRAY",
+                             "PNG", "warm", workers=[address], pure=False, key=f"warm-{i}")
+               for i, address in enumerate(client.scheduler_info()["workers"])]
+    client.gather(futures)
+
+
+def job_seconds(spec: str, addon, blend: str, frames: list[int], chunk: int, out: Path) -> float:
+    """Wall seconds of rendering `frames` in chunks on the cluster `spec`, after the warm-up."""
+    from splatray import cluster
+
+    with cluster.connect(spec) as client:
+        warm_up(client, addon, blend, out)
+        start = time.perf_counter()
+        failures = addon.farm.render_chunks(client, Quiet(), blend, frames, out, "SPLATRAY", "PNG", chunk, 0,
+                                            "bench")
+        seconds = time.perf_counter() - start
+    assert not failures, failures
+    return seconds
+
+
+def split_seconds(spec: str, addon, blend: str, out: Path, split: int) -> float:
+    from splatray import cluster
+    scene = addon.batch.open_scene(blend, "SPLATRAY", "PNG")
+    with cluster.connect(spec) as client:
+        warm_up(client, addon, blend, out)
+        start = time.perf_counter()
+        failures = addon.farm.render_split(client, Quiet(), scene, blend, [1], out, "SPLATRAY", split, "tiles", 0,
+                                           "bench")
+        seconds = time.perf_counter() - start
+    assert not failures, failures
+    return seconds
+
+
+def single_process_seconds(addon, blend: str, out: Path, threads: int) -> float:
+    addon.batch.render_file(blend, [1], out, image_format="PNG", log=None, threads=threads)  # warm (caches, files)
+    start = time.perf_counter()
+    addon.batch.render_file(blend, [1], out, image_format="PNG", log=None, threads=threads)
+    return time.perf_counter() - start
+
+
+def scheduler_costs(tasks: int = 1000, round_trips: int = 50) -> dict:
+    """A Dask round trip of one empty task at a time, and the scheduler's cost per task when many are queued."""
+    from distributed import wait
+
+    from splatray import cluster
+    with cluster.connect("local:2") as client:
+        client.submit(int, 0, pure=False).result()
+        start = time.perf_counter()
+        for i in range(round_trips):
+            client.submit(int, i, pure=False, resources={cluster.SLOT: 1}).result()
+        round_trip = (time.perf_counter() - start) / round_trips
+        start = time.perf_counter()
+        wait([client.submit(int, i, pure=False, resources={cluster.SLOT: 1}) for i in range(tasks)])
+        per_task = (time.perf_counter() - start) / tasks
+    return {"round_trip_seconds": round_trip, "scheduler_seconds_per_task": per_task}
+
+
+def open_seconds(addon, blend: str, repeats: int = 3) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        addon.batch.open_scene(blend)
+    return (time.perf_counter() - start) / repeats
+
+
+def projection(frame_seconds: float, overhead: float, scheduler: float, start_seconds: float):
+    """Amdahl for a shot of SHOT_FRAMES frames on N machines like this one (one 2-thread worker each), against
+    one machine rendering it in one process without Dask: ([{machines, minutes, speed-up, efficiency}], the
+    serial time, the parallel time, the time alone). Serial: reading the .blend on the client and the
+    scheduler's cost per task; parallel: each frame with its task's overhead."""
+    alone = start_seconds + SHOT_FRAMES * frame_seconds
+    serial = start_seconds + SHOT_FRAMES * scheduler
+    parallel = SHOT_FRAMES * (frame_seconds + overhead)
+    rows = []
+    for machines in (1, 2, 10, 100):
+        wall = serial + math.ceil(SHOT_FRAMES / machines) * (frame_seconds + overhead)
+        rows.append({"machines": machines, "shot_minutes": wall / 60, "speedup": alone / wall,
+                     "efficiency": alone / wall / machines})
+    return rows, serial, parallel, alone
+
+
+def chart(path: Path, throughput: list[dict], projected: list[dict], serial: float, parallel: float,
+          alone: float) -> None:
+    fig = common.new_figure((10, 4))
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    left.bar([r["configuration"] for r in throughput], [r["frames_per_minute"] for r in throughput],
+             color=["tab:blue", "tab:orange", "tab:gray"][:len(throughput)])
+    left.set_ylabel("frames per minute")
+    left.set_title("throughput on this machine (2 cores, shared)", fontsize=9)
+    left.tick_params(axis="x", labelsize=8)
+    machines = [1, 2, 5, 10, 20, 50, 100]
+    right.plot(machines, machines, "--", color="gray", label="ideal")
+    right.plot(machines, [alone / (serial + parallel / n) for n in machines], "-", color="tab:red",
+               label=f"Amdahl, serial fraction {serial / (serial + parallel):.2%}")
+    right.scatter([r["machines"] for r in projected], [r["speedup"] for r in projected], color="black", zorder=3,
+                  label="projected (whole frames)")
+    right.set_xscale("log")
+    right.set_yscale("log")
+    right.set_xlabel("machines")
+    right.set_ylabel(f"speed-up of a {SHOT_FRAMES}-frame shot")
+    right.legend(fontsize=8)
+    right.grid(alpha=0.3, which="both")
+    common.save_figure(fig, path)
+
+
+def main() -> None:
+    args = arguments()
+    out_docs = common.output_folder(args)
+    addon = load_addon()
+    load = common.cpu_load()
+    common.warn_if_busy(load, os.cpu_count() or 1)
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        blend = str(demo_blend(folder, args.percentage, args.samples))
+        frames = list(range(1, args.frames + 1))
+        renders = folder / "frames"
+        one_thread = single_process_seconds(addon, blend, folder / "single", 1)
+        two_threads = single_process_seconds(addon, blend, folder / "single", 2)
+        print(f"one frame in one process: {one_thread:.2f} s (1 thread), {two_threads:.2f} s (2 threads)")
+        throughput = []
+        seconds = {}
+        for label, spec, chunk in (("1 worker x 2 threads", "local:1", 1), ("2 workers x 1 thread", "local:2", 1),
+                                   (f"1 worker x 2 threads, 1 task of {len(frames)}", "local:1", len(frames))):
+            seconds[label] = job_seconds(spec, addon, blend, frames, chunk, renders)
+            throughput.append({"configuration": label, "frames": len(frames), "seconds": seconds[label],
+                               "frames_per_minute": 60 * len(frames) / seconds[label]})
+            print(f"{label}: {seconds[label]:.1f} s, {throughput[-1]['frames_per_minute']:.2f} frames/min")
+        labels = [r["configuration"] for r in throughput]
+        overhead = (seconds[labels[0]] - seconds[labels[2]]) / (len(frames) - 1)
+        costs = scheduler_costs()
+        costs["open_blend_seconds"] = open_seconds(addon, blend)
+        split = split_seconds("local:2", addon, blend, folder / "split", 2)
+        print(f"--split 2 on 2 workers x 1 thread: {split:.2f} s")
+    frame_seconds = seconds[labels[2]] / len(frames)  # a frame with no per-task cost, 2 threads
+    start_seconds = costs["open_blend_seconds"]
+    projected, serial, parallel, alone = projection(frame_seconds, max(overhead, 0.0),
+                                                    costs["scheduler_seconds_per_task"], start_seconds)
+    results = {
+        "machine": common.machine_info(("splatray", "numpy", "dask", "distributed", "bpy")),
+        "load_before": load, "load_after": common.cpu_load(),
+        "scene": {"frames": len(frames), "percentage": args.percentage, "samples": args.samples,
+                  "size": [800 * args.percentage // 100, 450 * args.percentage // 100]},
+        "single_process": {"one_thread_seconds": one_thread, "two_threads_seconds": two_threads},
+        "throughput": throughput,
+        "ratio_two_workers_to_one": throughput[1]["frames_per_minute"] / throughput[0]["frames_per_minute"],
+        "overhead": {"per_task_seconds": overhead, "fraction_of_frame": overhead / frame_seconds,
+                     "frame_seconds": frame_seconds, **costs},
+        "split": {"two_tiles_two_workers_seconds": split, "ratio_to_one_process_2_threads": split / two_threads,
+                  "ratio_to_one_process_1_thread": split / one_thread},
+        "projection": {"shot_frames": SHOT_FRAMES, "serial_seconds": serial, "parallel_seconds": parallel,
+                       "alone_seconds": alone, "serial_fraction": serial / (serial + parallel), "rows": projected},
+    }
+    out_docs.mkdir(parents=True, exist_ok=True)
+    common.write_json(out_docs / f"{NAME}.json", results)
+    chart(out_docs / f"{NAME}.png", throughput, projected, serial, parallel, alone)
+    table = common.format_table(throughput, ["configuration", "frames", "seconds", "frames_per_minute"])
+    print(table)
+    print(f"per-task overhead {overhead:.3f} s ({overhead / frame_seconds:.1%} of a {frame_seconds:.2f}-s frame); "
+          f"round trip {costs['round_trip_seconds'] * 1000:.1f} ms, scheduler "
+          f"{costs['scheduler_seconds_per_task'] * 1000:.2f} ms/task, open .blend {costs['open_blend_seconds']:.3f} s")
+    print(common.format_table(projected, ["machines", "shot_minutes", "speedup", "efficiency"]))
+
+
+if __name__ == "__main__":
+    main()
