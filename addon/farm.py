@@ -6,7 +6,7 @@ into DIR, and submits either chunks of frames (each opens the .blend once and re
 file written atomically) or, with --split N, slices of one frame (tiles: horizontal bands rendered as border
 renders; samples: the samples divided, each slice with its own seed), which come back as pixels and are merged
 here. The tasks are splatray.blender.render_chunk / render_slice (a module every worker can import): each runs
-the function of the same name below in a Blender process of its own, the add-on loaded from the client's path.
+the function of the same name below on the worker's one bpy thread, the add-on loaded from the client's path.
 """
 
 from __future__ import annotations

@@ -78,65 +78,48 @@ def load_addon(root: Path):
     return module
 
 
-# Dask tasks (addon/farm.py submits them). Each runs the add-on's function in a Blender process of its own, on
-# that process's main thread: bpy is not thread-safe (a render from a second thread after one on the main thread
-# crashes it), and a crash in Blender then fails the task, not the worker. The process dies with its worker.
+# Dask tasks (addon/farm.py submits them). bpy is not thread-safe (a render from a second thread after one on the
+# main thread crashes Blender) and Dask runs tasks on pool threads: in a worker process every bpy call is made on
+# one thread of its own, which imports bpy and the add-on (from the client's path) once.
+_BLENDER_THREAD: list = []
+
+
+def _blender_thread():
+    from concurrent.futures import ThreadPoolExecutor
+    if not _BLENDER_THREAD:
+        _BLENDER_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="splatray-bpy"))
+    return _BLENDER_THREAD[0]
+
+
+def _inside_blender_scripts(entry: str) -> bool:
+    parts = Path(entry).parts
+    return "scripts" in parts and "bpy" in parts[:parts.index("scripts")]
+
+
+def _farm(root: str):
+    if "bpy" not in sys.modules:
+        # A LocalCluster's worker, spawned by a client that imported bpy, inherits its sys.path, where Blender's
+        # scripts/modules folder (bpy's Python half) shadows the bpy module itself.
+        sys.path[:] = [entry for entry in sys.path if not _inside_blender_scripts(entry)]
+        importlib.import_module("bpy")
+    package = load_addon(Path(root))
+    return importlib.import_module(f"{package.__name__}.addon.farm")
+
+
+def _run_in_blender(root: str, function: str, *args):
+    """addon.farm.<function>(*args, threads=the worker's, worker=its address) on the worker's bpy thread."""
+    from . import cluster
+    threads, worker = cluster.worker_threads(), cluster.worker_name()  # known on the task's own thread only
+    call = lambda: getattr(_farm(root), function)(*args, threads=threads, worker=worker)  # noqa: E731
+    return _blender_thread().submit(call).result()
+
+
 def render_chunk(root: str, *args):
     return _run_in_blender(root, "render_chunk", *args)
 
 
 def render_slice(root: str, *args):
     return _run_in_blender(root, "render_slice", *args)
-
-
-TASK_FLAG = "--dask-task"
-
-
-def _run_in_blender(root: str, function: str, *args):
-    """addon.farm.<function>(*args, threads=the worker's, worker=its address), run in a new Python process with
-    the add-on at `root`; its result, or a RuntimeError with its error."""
-    import pickle
-    import subprocess
-    import tempfile
-
-    from . import cluster
-    with tempfile.TemporaryDirectory(prefix="splatray-task-") as folder:
-        request, result = Path(folder) / "request.pickle", Path(folder) / "result.pickle"
-        request.write_bytes(pickle.dumps((root, function, args, cluster.worker_threads(), cluster.worker_name())))
-        run = subprocess.run([sys.executable, "-m", "splatray.blender", TASK_FLAG, str(request), str(result)],
-                             stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace")
-        if not result.is_file():
-            detail = (run.stderr.strip().splitlines() or ["no message"])[-1]
-            raise RuntimeError(f"Blender's process ended without finishing the task (exit status "
-                               f"{run.returncode}): {detail}")
-        outcome = pickle.loads(result.read_bytes())
-    if "error" in outcome:
-        raise RuntimeError(outcome["error"])
-    return outcome["value"]
-
-
-def _die_with_parent() -> None:
-    """Linux: this process is killed when the process that started it dies (a killed Dask worker)."""
-    try:
-        import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, 9)  # PR_SET_PDEATHSIG, SIGKILL
-    except (OSError, AttributeError):
-        pass
-
-
-def _serve_task(request: str, result: str) -> int:
-    import pickle
-    _die_with_parent()
-    root, function, args, threads, worker = pickle.loads(Path(request).read_bytes())
-    package = load_addon(Path(root))
-    farm = importlib.import_module(f"{package.__name__}.addon.farm")
-    try:
-        outcome = {"value": getattr(farm, function)(*args, threads=threads, worker=worker)}
-    except Exception as error:  # noqa: BLE001 - every failure goes back to the task, which raises it
-        outcome = {"error": str(error).strip() or type(error).__name__}
-    Path(result).write_bytes(pickle.dumps(outcome))
-    return 0
 
 
 def main(argv=None) -> int:
@@ -148,9 +131,6 @@ def main(argv=None) -> int:
         print(f"splatray.blender: error: Blender's bpy module is not installed in {sys.executable}: {INSTALL_HINT}",
               file=sys.stderr)
         return 2
-    arguments = sys.argv[1:] if argv is None else list(argv)
-    if arguments[:1] == [TASK_FLAG]:  # the add-on's path comes with the task
-        return _serve_task(*arguments[1:3])
     root = find_addon()
     if root is None:
         print("splatray.blender: error: the Splatray add-on was not found: install the extension zip in Blender, "
