@@ -159,7 +159,9 @@ def main(argv=None) -> int:
         else:
             if args.skip_existing:
                 frames = missing_frames(args.blend, frames, args.out, args.engine, args.format)
-            if frames != []:
+            if frames == []:
+                print(f"splatray.blender: every frame is already in {args.out}")
+            else:
                 render_file(args.blend, frames, args.out, args.engine, args.format)
     except (ValueError, RuntimeError, OSError) as error:
         print(f"splatray.blender: error: {error}", file=sys.stderr)

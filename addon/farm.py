@@ -18,6 +18,7 @@ import bpy
 import numpy as np
 
 from . import batch
+from .sync import frame_window
 
 SLICE_SEED_STRIDE = 100_003  # slice i renders with the scene's seed + i * this (wrapped to the seed's range)
 
@@ -46,12 +47,14 @@ def render_on_cluster(blend, frames, out_dir, engine, image_format, spec: str, *
     if skip_existing:
         frames = [f for f in frames if not batch.frame_path(out_dir, blend, f, scene).is_file()]
     if not frames:
-        print("splatray.blender: every frame is already in", out_dir)
+        print(f"splatray.blender: every frame is already in {out_dir}")
         return
     if split > 1 and split_by == "samples" and scene.splatray.samples < 2 * split:
         # A render of one sample traces each pixel's centre (no antialiasing): every slice takes two or more.
         raise ValueError(f"--split {split} --split-by samples: the scene renders {scene.splatray.samples} samples; "
                          f"each slice needs at least 2 ({2 * split} in all)")
+    if split > 1 and split_by == "tiles" and split > frame_window(scene.render).full_height:
+        raise ValueError(f"--split {split}: the frame has only {frame_window(scene.render).full_height} rows")
     tag = uuid.uuid4().hex[:8]
     with cluster.connect(spec) as client:
         cluster.check_folder(client, out_dir)
@@ -132,7 +135,7 @@ def configure_slice(scene, split_by: str, index: int, count: int) -> int:
     settings = scene.splatray
     settings.use_denoising = False
     if split_by == "tiles":
-        window = batch_window(scene)
+        window = frame_window(scene.render)
         rows = np.linspace(0, window.full_height, count + 1).round().astype(int)
         render = scene.render
         render.use_border, render.use_crop_to_border = True, True
@@ -147,11 +150,6 @@ def configure_slice(scene, split_by: str, index: int, count: int) -> int:
     settings.seed = (settings.seed + index * SLICE_SEED_STRIDE) % limit
     settings.samples = samples
     return samples
-
-
-def batch_window(scene):
-    from .sync import frame_window
-    return frame_window(scene.render)
 
 
 def render_slice(blend, frame, out_dir, engine, split_by, index, count, tag, threads: int = 0,
@@ -171,7 +169,7 @@ def render_slice(blend, frame, out_dir, engine, split_by, index, count, tag, thr
         scene.render.threads_mode, scene.render.threads = "FIXED", threads
     scene.frame_set(frame)
     samples = configure_slice(scene, split_by, index, count)
-    window = batch_window(scene)
+    window = frame_window(scene.render)
     path = batch.partial_path(Path(out_dir) / f"{Path(blend).stem}_{frame:04d}_slice{index}.exr", tag)
     try:
         batch.render_still(scene, path, tag)

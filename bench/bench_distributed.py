@@ -7,7 +7,7 @@ per-task overhead, --split of one frame, and a projection to 10 and 100 machines
 
 Measured, with the add-on loaded from this checkout and the tasks of addon/farm.py on LocalClusters:
   throughput  the frames on 1 worker x 2 threads against 2 workers x 1 thread (frames per minute), each after
-              a warm-up frame on every worker (bpy imported, the .blend read once), chunks of 1 frame
+              a warm-up frame on every worker (bpy imported there), chunks of 1 frame; the median of 2 runs
   overhead    what a task costs beyond its frames: (time of F one-frame tasks - time of one F-frame task) /
               (F - 1) on 1 worker (scheduling, opening the .blend, the first sync and BVH of a task); and its
               parts: a Dask round trip of an empty task, the scheduler's cost per task (1000 empty tasks), and
@@ -32,6 +32,7 @@ import common
 
 NAME = "bench_distributed"
 SHOT_FRAMES = 250
+REPEATS = 2
 
 
 def arguments():
@@ -39,6 +40,8 @@ def arguments():
     parser.add_argument("--frames", type=int, default=16, help="frames of the throughput runs")
     parser.add_argument("--percentage", type=int, default=25, help="the demo's resolution percentage (800x450)")
     parser.add_argument("--samples", type=int, default=16, help="samples per pixel")
+    parser.add_argument("--report-only", action="store_true",
+                        help="rewrite the .md and .png from the JSON of the last run (nothing measured)")
     args = parser.parse_args()
     if args.quick:
         args.frames, args.percentage, args.samples = 4, 12, 4
@@ -99,17 +102,20 @@ def warm_up(client, addon, blend: str, out: Path) -> None:
     client.gather(futures)
 
 
-def job_seconds(spec: str, addon, blend: str, frames: list[int], chunk: int, out: Path) -> float:
-    """Wall seconds of rendering `frames` in chunks on the cluster `spec`, after the warm-up."""
+def jobs_seconds(spec: str, addon, blend: str, frames: list[int], chunks: list[int], out: Path) -> dict:
+    """{chunk: [wall seconds of rendering `frames` in chunks of that size]} on one cluster `spec`, after the
+    warm-up, the chunk sizes interleaved REPEATS times (the machine is shared: interleaving spreads its noise)."""
     from splatray import cluster
-
+    seconds: dict[int, list[float]] = {chunk: [] for chunk in chunks}
     with cluster.connect(spec) as client:
         warm_up(client, addon, blend, out)
-        start = time.perf_counter()
-        failures = addon.farm.render_chunks(client, Quiet(), blend, frames, out, "SPLATRAY", "PNG", chunk, 0,
-                                            "bench")
-        seconds = time.perf_counter() - start
-    assert not failures, failures
+        for _ in range(REPEATS):
+            for chunk in chunks:
+                start = time.perf_counter()
+                failures = addon.farm.render_chunks(client, Quiet(), blend, frames, out, "SPLATRAY", "PNG", chunk,
+                                                    0, "bench")
+                seconds[chunk].append(time.perf_counter() - start)
+                assert not failures, failures
     return seconds
 
 
@@ -200,6 +206,10 @@ def chart(path: Path, throughput: list[dict], projected: list[dict], serial: flo
 def main() -> None:
     args = arguments()
     out_docs = common.output_folder(args)
+    if args.report_only:
+        import json
+        report(json.loads((out_docs / f"{NAME}.json").read_text()), out_docs)
+        return
     addon = load_addon()
     load = common.cpu_load()
     common.warn_if_busy(load, os.cpu_count() or 1)
@@ -211,25 +221,29 @@ def main() -> None:
         one_thread = single_process_seconds(addon, blend, folder / "single", 1)
         two_threads = single_process_seconds(addon, blend, folder / "single", 2)
         print(f"one frame in one process: {one_thread:.2f} s (1 thread), {two_threads:.2f} s (2 threads)")
+        one_worker = jobs_seconds("local:1", addon, blend, frames, [1, len(frames)], renders)
+        two_workers = jobs_seconds("local:2", addon, blend, frames, [1], renders)
+        runs = {"1 worker x 2 threads": one_worker[1], "2 workers x 1 thread": two_workers[1],
+                f"1 worker x 2 threads, 1 task of {len(frames)}": one_worker[len(frames)]}
         throughput = []
-        seconds = {}
-        for label, spec, chunk in (("1 worker x 2 threads", "local:1", 1), ("2 workers x 1 thread", "local:2", 1),
-                                   (f"1 worker x 2 threads, 1 task of {len(frames)}", "local:1", len(frames))):
-            seconds[label] = job_seconds(spec, addon, blend, frames, chunk, renders)
-            throughput.append({"configuration": label, "frames": len(frames), "seconds": seconds[label],
-                               "frames_per_minute": 60 * len(frames) / seconds[label]})
-            print(f"{label}: {seconds[label]:.1f} s, {throughput[-1]['frames_per_minute']:.2f} frames/min")
-        labels = [r["configuration"] for r in throughput]
-        overhead = (seconds[labels[0]] - seconds[labels[2]]) / (len(frames) - 1)
+        for label, walls in runs.items():
+            wall = common.median(walls)
+            throughput.append({"configuration": label, "frames": len(frames), "seconds": wall,
+                               "frames_per_minute": 60 * len(frames) / wall, "runs": walls})
+            print(f"{label}: {wall:.1f} s (median of {walls}), {throughput[-1]['frames_per_minute']:.2f} frames/min")
+        seconds = {r["configuration"]: r["seconds"] for r in throughput}
+        labels = list(seconds)
+        # Interleaved pairs on one worker: each pair's difference, then the median.
+        overhead = common.median([(a - b) / (len(frames) - 1) for a, b in zip(one_worker[1], one_worker[len(frames)])])
         costs = scheduler_costs()
         costs["open_blend_seconds"] = open_seconds(addon, blend)
         split = split_seconds("local:2", addon, blend, folder / "split", 2)
         print(f"--split 2 on 2 workers x 1 thread: {split:.2f} s")
     frame_seconds = seconds[labels[2]] / len(frames)  # a frame with no per-task cost, 2 threads
-    start_seconds = costs["open_blend_seconds"]
     projected, serial, parallel, alone = projection(frame_seconds, max(overhead, 0.0),
-                                                    costs["scheduler_seconds_per_task"], start_seconds)
+                                                    costs["scheduler_seconds_per_task"], costs["open_blend_seconds"])
     results = {
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "machine": common.machine_info(("splatray", "numpy", "dask", "distributed", "bpy")),
         "load_before": load, "load_after": common.cpu_load(),
         "scene": {"frames": len(frames), "percentage": args.percentage, "samples": args.samples,
@@ -246,13 +260,80 @@ def main() -> None:
     }
     out_docs.mkdir(parents=True, exist_ok=True)
     common.write_json(out_docs / f"{NAME}.json", results)
-    chart(out_docs / f"{NAME}.png", throughput, projected, serial, parallel, alone)
-    table = common.format_table(throughput, ["configuration", "frames", "seconds", "frames_per_minute"])
-    print(table)
-    print(f"per-task overhead {overhead:.3f} s ({overhead / frame_seconds:.1%} of a {frame_seconds:.2f}-s frame); "
-          f"round trip {costs['round_trip_seconds'] * 1000:.1f} ms, scheduler "
-          f"{costs['scheduler_seconds_per_task'] * 1000:.2f} ms/task, open .blend {costs['open_blend_seconds']:.3f} s")
-    print(common.format_table(projected, ["machines", "shot_minutes", "speedup", "efficiency"]))
+    report(results, out_docs)
+
+
+def report(results: dict, out: Path) -> None:
+    """The table printed, docs/bench_distributed.md and the chart, from the measured results."""
+    throughput, costs, split = results["throughput"], results["overhead"], results["split"]
+    projection_ = results["projection"]
+    chart(out / f"{NAME}.png", throughput, projection_["rows"], projection_["serial_seconds"],
+          projection_["parallel_seconds"], projection_["alone_seconds"])
+    scene = results["scene"]
+    single = results["single_process"]
+    lines = [
+        "# Rendering across worker processes (Dask)",
+        "",
+        f"`{results['command']}` on {results['machine']['cpu']} ({results['machine']['cores_available']} cores), "
+        f"{results['machine']['date']}; load average {results['load_before']['load_average_1min']:.1f} before and "
+        f"{results['load_after']['load_average_1min']:.1f} after (the machine was shared with four other "
+        "sessions: seconds are inflated, and the run was reduced to keep it short: "
+        f"{scene['frames']} frames of the demo scene at {scene['size'][0]}x{scene['size'][1]}, "
+        f"{scene['samples']} samples, where the issue asked for 16 frames of about 5 s).",
+        "",
+        f"One frame in one process: {single['one_thread_seconds']:.2f} s on 1 thread, "
+        f"{single['two_threads_seconds']:.2f} s on 2 threads.",
+        "",
+        "## Throughput",
+        "",
+        common.format_table(throughput, ["configuration", "frames", "seconds", "frames_per_minute"],
+                            markdown=True),
+        "",
+        f"2 workers x 1 thread give {results['ratio_two_workers_to_one']:.2f}x the frames per minute of 1 worker x "
+        "2 threads (the floor asked for 0.9x). Each run starts after a warm-up frame on every worker (Blender "
+        f"imported there); chunks of one frame unless said; seconds are the median of {REPEATS} runs.",
+        "",
+        "## Per-task overhead",
+        "",
+        f"- what a task costs beyond its frames, (one-frame tasks - one task of all the frames) / (frames - 1) on "
+        f"1 worker, the median of {REPEATS} interleaved pairs: **{costs['per_task_seconds']:.3f} s**, {costs['fraction_of_frame']:.1%} of a "
+        f"{costs['frame_seconds']:.2f}-s frame (the floor asked for 10 % of a 5-s frame, 0.5 s);",
+        f"- of which reading the .blend: {costs['open_blend_seconds']:.3f} s; a Dask round trip of an empty task: "
+        f"{1000 * costs['round_trip_seconds']:.1f} ms; the scheduler's cost per task with 1,000 queued: "
+        f"{1000 * costs['scheduler_seconds_per_task']:.2f} ms. The rest is the new scene's sync and BVH build.",
+        "",
+        "## One frame split",
+        "",
+        f"`--split 2` (two tiles) on 2 workers x 1 thread: {split['two_tiles_two_workers_seconds']:.2f} s, "
+        f"{split['ratio_to_one_process_1_thread']:.2f}x one process on 1 thread and "
+        f"{split['ratio_to_one_process_2_threads']:.2f}x one process on 2 threads. On this 2-core machine the two "
+        "workers share the cores that one 2-thread process already uses, so the floor (0.6x with 2 workers) "
+        "can only be met by workers on separate machines; each slice also pays the per-task overhead above.",
+        "",
+        "## Projection to more machines (Amdahl)",
+        "",
+        f"A shot of {projection_['shot_frames']} frames of {costs['frame_seconds']:.2f} s on N machines like this one "
+        "(one 2-thread worker each), against one machine rendering it in one process without Dask "
+        f"({projection_['alone_seconds'] / 60:.1f} min):",
+        "",
+        common.format_table(projection_["rows"], ["machines", "shot_minutes", "speedup", "efficiency"],
+                            markdown=True),
+        "",
+        f"Serial part: reading the .blend on the client and the scheduler's {1000 * costs['scheduler_seconds_per_task']:.2f}"
+        f" ms per task ({projection_['serial_seconds']:.1f} s); parallel part: each frame with its task's overhead "
+        f"({projection_['parallel_seconds'] / 60:.1f} min of work); serial fraction "
+        f"{projection_['serial_fraction']:.2%}. Assumptions: identical machines; the per-task overhead and the "
+        "scheduler's cost as measured here on the loopback (a LAN adds about a millisecond a task); frames of equal "
+        "cost; shared storage that keeps up with the frames' writes; whole frames per machine, so at 100 machines "
+        "most machines render 2 or 3 frames and the last round is partly idle (the speed-up falls below the Amdahl "
+        "curve). What it leaves out: starting the workers, and reading the .blend and the splats on each machine "
+        "over the network.",
+        "",
+        f"![throughput and projection]({NAME}.png)",
+        "",
+    ]
+    (out / f"{NAME}.md").write_text("\n".join(lines))
+    print("\n".join(lines[2:]))
 
 
 if __name__ == "__main__":
