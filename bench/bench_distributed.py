@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import textwrap
 import time
 from pathlib import Path
 
@@ -183,7 +184,7 @@ def chart(path: Path, throughput: list[dict], projected: list[dict], serial: flo
           alone: float) -> None:
     fig = common.new_figure((10, 4))
     left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    left.bar([r["configuration"] for r in throughput], [r["frames_per_minute"] for r in throughput],
+    left.bar([textwrap.fill(r["configuration"], 14) for r in throughput], [r["frames_per_minute"] for r in throughput],
              color=["tab:blue", "tab:orange", "tab:gray"][:len(throughput)])
     left.set_ylabel("frames per minute")
     left.set_title("throughput on this machine (2 cores, shared)", fontsize=9)
@@ -297,7 +298,8 @@ def report(results: dict, out: Path) -> None:
         "",
         f"- what a task costs beyond its frames, (one-frame tasks - one task of all the frames) / (frames - 1) on "
         f"1 worker, the median of {REPEATS} interleaved pairs: **{costs['per_task_seconds']:.3f} s**, {costs['fraction_of_frame']:.1%} of a "
-        f"{costs['frame_seconds']:.2f}-s frame (the floor asked for 10 % of a 5-s frame, 0.5 s);",
+        f"{costs['frame_seconds']:.2f}-s frame and {costs['per_task_seconds'] / 5:.1%} of a 5-s one (the floor asked "
+        "for 10 % of a 5-s frame, 0.5 s; the overhead does not grow with the frame's pixels or samples);",
         f"- of which reading the .blend: {costs['open_blend_seconds']:.3f} s; a Dask round trip of an empty task: "
         f"{1000 * costs['round_trip_seconds']:.1f} ms; the scheduler's cost per task with 1,000 queued: "
         f"{1000 * costs['scheduler_seconds_per_task']:.2f} ms. The rest is the new scene's sync and BVH build.",
