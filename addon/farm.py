@@ -5,8 +5,8 @@ The client opens the .blend once (for the frames and the output's extension), ch
 into DIR, and submits either chunks of frames (each opens the .blend once and renders its frames into DIR, each
 file written atomically) or, with --split N, slices of one frame (tiles: horizontal bands rendered as border
 renders; samples: the samples divided, each slice with its own seed), which come back as pixels and are merged
-here. The tasks are splatray.blender.render_chunk / render_slice (a module every worker can import): each runs
-the function of the same name below on the worker's one bpy thread, the add-on loaded from the client's path.
+here. The tasks are splatray_dask.render_chunk / render_slice (a package every worker can import): each runs the
+function of the same name below on the worker's one bpy thread, the add-on loaded from the client's path.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def render_on_cluster(blend, frames, out_dir, engine, image_format, spec: str, *
 
 def render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chunk, retries, tag):
     """Frames in chunks, a task each, written by the workers; [(frames, error)] of the chunks that failed."""
-    from splatray import blender as launcher
+    import splatray_dask
     from splatray import cluster
 
     def done(_item, results) -> None:
@@ -85,14 +85,14 @@ def render_chunks(client, bar, blend, frames, out_dir, engine, image_format, chu
 
     items = [(addon_root(), blend, frames_, str(out_dir), engine, image_format, tag)
              for frames_ in frame_chunks(frames, chunk)]
-    failed = cluster.run_tasks(client, launcher.render_chunk, items, key="render-chunk", retries=retries,
+    failed = cluster.run_tasks(client, splatray_dask.render_chunk, items, key="render-chunk", retries=retries,
                                on_result=done, bar=bar)
     return [(item[2], cluster.describe_error(error)) for item, error in failed]
 
 
 def render_split(client, bar, scene, blend, frames, out_dir, engine, split, split_by, retries, tag):
     """Each frame as `split` slice tasks, merged and written here; [([frame], error)] of the frames that failed."""
-    from splatray import blender as launcher
+    import splatray_dask
     from splatray import cluster
 
     if scene.splatray.use_denoising:
@@ -113,7 +113,7 @@ def render_split(client, bar, scene, blend, frames, out_dir, engine, split, spli
 
     items = [(addon_root(), blend, frame, str(out_dir), engine, split_by, index, split, tag)
              for frame in frames for index in range(split)]
-    failed = cluster.run_tasks(client, launcher.render_slice, items, key="render-slice", retries=retries,
+    failed = cluster.run_tasks(client, splatray_dask.render_slice, items, key="render-slice", retries=retries,
                                on_result=done, bar=bar)
     errors: dict[int, str] = {}
     for item, error in failed:

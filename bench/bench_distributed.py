@@ -96,8 +96,8 @@ class Quiet:
 
 def warm_up(client, addon, blend: str, out: Path) -> None:
     """One frame on every worker: bpy imported and the add-on registered there before the clock starts."""
-    from splatray import blender as launcher
-    futures = [client.submit(launcher.render_chunk, addon.farm.addon_root(), blend, [1], str(out), "SPLATRAY",
+    import splatray_dask
+    futures = [client.submit(splatray_dask.render_chunk, addon.farm.addon_root(), blend, [1], str(out), "SPLATRAY",
                              "PNG", "warm", workers=[address], pure=False, key=f"warm-{i}")
                for i, address in enumerate(client.scheduler_info()["workers"])]
     client.gather(futures)
@@ -297,7 +297,8 @@ def report(results: dict, out: Path) -> None:
         "## Per-task overhead",
         "",
         f"- what a task costs beyond its frames, (one-frame tasks - one task of all the frames) / (frames - 1) on "
-        f"1 worker, the median of {REPEATS} interleaved pairs: **{costs['per_task_seconds']:.3f} s**, {costs['fraction_of_frame']:.1%} of a "
+        f"1 worker, the median of {REPEATS} interleaved pairs: **{costs['per_task_seconds']:.3f} s**, "
+        f"{costs['fraction_of_frame']:.1%} of a "
         f"{costs['frame_seconds']:.2f}-s frame and {costs['per_task_seconds'] / 5:.1%} of a 5-s one (the floor asked "
         "for 10 % of a 5-s frame, 0.5 s; the overhead does not grow with the frame's pixels or samples);",
         f"- of which reading the .blend: {costs['open_blend_seconds']:.3f} s; a Dask round trip of an empty task: "
@@ -321,7 +322,8 @@ def report(results: dict, out: Path) -> None:
         common.format_table(projection_["rows"], ["machines", "shot_minutes", "speedup", "efficiency"],
                             markdown=True),
         "",
-        f"Serial part: reading the .blend on the client and the scheduler's {1000 * costs['scheduler_seconds_per_task']:.2f}"
+        "Serial part: reading the .blend on the client and the scheduler's "
+        f"{1000 * costs['scheduler_seconds_per_task']:.2f}"
         f" ms per task ({projection_['serial_seconds']:.1f} s); parallel part: each frame with its task's overhead "
         f"({projection_['parallel_seconds'] / 60:.1f} min of work); serial fraction "
         f"{projection_['serial_fraction']:.2%}. Assumptions: identical machines; the per-task overhead and the "

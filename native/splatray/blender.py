@@ -78,50 +78,6 @@ def load_addon(root: Path):
     return module
 
 
-# Dask tasks (addon/farm.py submits them). bpy is not thread-safe (a render from a second thread after one on the
-# main thread crashes Blender) and Dask runs tasks on pool threads: in a worker process every bpy call is made on
-# one thread of its own, which imports bpy and the add-on (from the client's path) once.
-_BLENDER_THREAD: list = []
-
-
-def _blender_thread():
-    from concurrent.futures import ThreadPoolExecutor
-    if not _BLENDER_THREAD:
-        _BLENDER_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="splatray-bpy"))
-    return _BLENDER_THREAD[0]
-
-
-def _inside_blender_scripts(entry: str) -> bool:
-    parts = Path(entry).parts
-    return "scripts" in parts and "bpy" in parts[:parts.index("scripts")]
-
-
-def _farm(root: str):
-    if "bpy" not in sys.modules:
-        # A LocalCluster's worker, spawned by a client that imported bpy, inherits its sys.path, where Blender's
-        # scripts/modules folder (bpy's Python half) shadows the bpy module itself.
-        sys.path[:] = [entry for entry in sys.path if not _inside_blender_scripts(entry)]
-        importlib.import_module("bpy")
-    package = load_addon(Path(root))
-    return importlib.import_module(f"{package.__name__}.addon.farm")
-
-
-def _run_in_blender(root: str, function: str, *args):
-    """addon.farm.<function>(*args, threads=the worker's, worker=its address) on the worker's bpy thread."""
-    from . import cluster
-    threads, worker = cluster.worker_threads(), cluster.worker_name()  # known on the task's own thread only
-    call = lambda: getattr(_farm(root), function)(*args, threads=threads, worker=worker)  # noqa: E731
-    return _blender_thread().submit(call).result()
-
-
-def render_chunk(root: str, *args):
-    return _run_in_blender(root, "render_chunk", *args)
-
-
-def render_slice(root: str, *args):
-    return _run_in_blender(root, "render_slice", *args)
-
-
 def main(argv=None) -> int:
     try:
         has_bpy = importlib.util.find_spec("bpy") is not None

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import os
-import socket
 import sys
 import uuid
 from contextlib import contextmanager
@@ -20,7 +19,6 @@ from pathlib import Path
 
 SLOT = "splatray"
 CONNECT_SECONDS = 5  # an unreachable scheduler is reported after this long
-WRITE_PROBE = ".splatray-probe-"
 
 
 class ClusterError(RuntimeError):
@@ -75,29 +73,16 @@ def check_slots(client, spec: str) -> None:
                            f"workers with dask worker {spec} --resources {SLOT}=1")
 
 
-def _probe_folder(folder: str, marker: str) -> str | None:
-    """On a worker: None if `folder` is the client's (the marker file is seen) and writable, else why not."""
-    where = f"on host {socket.gethostname()}"
-    if not os.path.isfile(os.path.join(folder, marker)):
-        return f"does not see {folder} as the client does ({marker} is missing {where}: not shared storage?)"
-    path = os.path.join(folder, f"{WRITE_PROBE}{uuid.uuid4().hex}")
-    try:
-        with open(path, "wb") as stream:
-            stream.write(b"ok")
-        os.remove(path)
-    except OSError as error:
-        return f"cannot write to {folder} {where}: {error.strerror or error}"
-    return None
-
-
 def check_folder(client, folder) -> None:
     """Raises ClusterError naming each worker that cannot see or write `folder` (the job's output)."""
+    import splatray_dask
+
     folder = Path(folder).resolve()
     folder.mkdir(parents=True, exist_ok=True)
-    marker = f"{WRITE_PROBE}{uuid.uuid4().hex}"
+    marker = f"{splatray_dask.WRITE_PROBE}{uuid.uuid4().hex}"
     (folder / marker).write_bytes(b"")
     try:
-        answers = client.run(_probe_folder, str(folder), marker)
+        answers = client.run(splatray_dask.probe_folder, str(folder), marker)
     finally:
         (folder / marker).unlink()
     problems = [f"worker {address} {problem}" for address, problem in sorted(answers.items()) if problem]
@@ -112,14 +97,6 @@ def worker_threads() -> int:
         return get_worker().state.nthreads
     except ValueError:  # not in a worker
         return 0
-
-
-def worker_name() -> str:
-    from distributed import get_worker
-    try:
-        return get_worker().address
-    except ValueError:
-        return "local"
 
 
 def run_tasks(client, function, items: list[tuple], *, key: str, retries: int, on_result, bar) -> list[tuple]:

@@ -9,14 +9,15 @@ import pytest
 
 pytest.importorskip("distributed", reason="splatray.cluster needs Dask distributed (requirements.txt)")
 
+import splatray_dask  # noqa: E402
 from splatray import cluster  # noqa: E402
 
 
 def test_a_worker_that_does_not_see_the_folder_is_told_why(tmp_path):
-    problem = cluster._probe_folder(str(tmp_path), ".splatray-probe-missing")
+    problem = splatray_dask.probe_folder(str(tmp_path), ".splatray-probe-missing")
     assert f"does not see {tmp_path}" in problem and socket.gethostname() in problem
     (tmp_path / "marker").write_bytes(b"")
-    assert cluster._probe_folder(str(tmp_path), "marker") is None
+    assert splatray_dask.probe_folder(str(tmp_path), "marker") is None
     assert sorted(p.name for p in tmp_path.iterdir()) == ["marker"]  # the probe file is gone
 
 
