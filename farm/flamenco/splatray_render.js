@@ -50,7 +50,7 @@ const FFMPEG_UNREADABLE_FORMATS = new Set(["OPEN_EXR", "OPEN_EXR_MULTILAYER", "E
 
 function compileJob(job) {
     const settings = job.settings;
-    const chunkSize = settings.chunk_size ?? 1;
+    const chunkSize = settings.chunk_size === undefined ? 1 : settings.chunk_size;
     if (!Number.isInteger(chunkSize) || chunkSize < 1) {
         throw `chunk_size must be a whole number >= 1, not ${settings.chunk_size}`;
     }

@@ -142,9 +142,11 @@ def test_a_killed_worker_s_frame_is_rendered_again(demo, addon, tmp_path):
         workers = [p for p in psutil.Process(process.pid).children(recursive=True)
                    if any("spawn_main" in part for part in p.cmdline())]
         assert len(workers) == 2, [p.cmdline() for p in workers]
-        # The worker that reported the frame has just begun its next one (a frame takes seconds): kill it.
+        # The worker that reported the frame has just begun its next one (a frame takes seconds): kill it, once
+        # its CPU time shows it rendering (else the other, which is).
         port = int(line.rsplit("tcp://127.0.0.1:", 1)[1].split(")")[0])
-        (busy,) = [p for p in workers if any(c.laddr.port == port for c in p.net_connections("tcp"))]
+        workers.sort(key=lambda p: not any(c.laddr.port == port for c in p.net_connections("tcp")))
+        busy = next(p for p in workers if p.cpu_percent(interval=0.3) > 20)
         os.kill(busy.pid, signal.SIGKILL)
         rest, errors = process.communicate(timeout=240)
     finally:
