@@ -1,6 +1,7 @@
 """Command line: `python -m splatray render SCENE --out image.exr|png [camera and render options]`,
 `python -m splatray convert IN OUT [--sh-degree D] [format options]`, `python -m splatray info FILE`, `python -m
-splatray train DATA --out DIR` and `python -m splatray sweep DATA --grid OPTION=V1,V2 --out DIR [--cluster ...]`."""
+splatray train DATA --out DIR`, `python -m splatray poses PHOTOS --out DIR` and `python -m splatray sweep DATA
+--grid OPTION=V1,V2 --out DIR [--cluster ...]`."""
 
 from __future__ import annotations
 
