@@ -46,6 +46,8 @@ class Camera:
     ortho_width: width of the view in metres (orthographic). shift_x/shift_y: lens shift as a fraction of the
     larger image dimension (Blender's convention). aperture_radius > 0 with focus_distance gives depth of field.
     clip_start/clip_end bound every camera ray.
+    rays: a camera of given rays (from_rays), (height * width, 8) float32: origin, unit direction, near, far per
+    pixel, row-major from the top-left; the fields above are then unused.
     """
 
     matrix: np.ndarray
@@ -60,6 +62,7 @@ class Camera:
     focus_distance: float = 1.0
     clip_start: float = 0.0
     clip_end: float = math.inf
+    rays: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = np.array(self.matrix, dtype=np.float64)
@@ -78,6 +81,11 @@ class Camera:
             raise ValueError(f"Camera: ortho_width {self.ortho_width} must be positive")
         if self.aperture_radius < 0 or (self.aperture_radius > 0 and not self.focus_distance > 0):
             raise ValueError("Camera: depth of field needs aperture_radius >= 0 and focus_distance > 0")
+        if self.rays is not None:
+            rays = np.ascontiguousarray(self.rays, dtype=np.float32)
+            if rays.shape != (self.width * self.height, 8):
+                raise ValueError(f"Camera: rays must be ({self.width * self.height}, 8), got {rays.shape}")
+            object.__setattr__(self, "rays", rays)
         if not 0 <= self.clip_start < self.clip_end:
             raise ValueError(f"Camera: clip range [{self.clip_start}, {self.clip_end}] is empty")
         self.native()  # what the ray tracer cannot take (rays starting beyond MAX_COORDINATE, ...) fails here
@@ -94,6 +102,8 @@ class Camera:
         c.aperture_radius, c.focus_distance = self.aperture_radius, self.focus_distance
         c.clip_start, c.clip_end = self.clip_start, self.clip_end
         try:
+            if self.rays is not None:
+                c.set_rays(self.rays)
             c.validate()
         except ValueError as error:
             raise ValueError(f"Camera: {error}") from None
@@ -102,6 +112,24 @@ class Camera:
     @classmethod
     def look_at(cls, eye, target, up, fov_x_deg: float, width: int, height: int, **options) -> "Camera":
         return cls(look_at_matrix(eye, target, up), width, height, fov_x_deg=fov_x_deg, **options)
+
+    @classmethod
+    def from_rays(cls, origins, directions, near=0.0, far=math.inf) -> "Camera":
+        """A camera whose pixel (row, column) traces one given ray: origins and directions (H,W,3) (directions are
+        normalised), near and far (H,W) or scalars, the distances along it where the ray begins and ends."""
+        origins = np.asarray(origins, dtype=np.float64)
+        directions = np.asarray(directions, dtype=np.float64)
+        if origins.ndim != 3 or origins.shape[-1] != 3 or directions.shape != origins.shape:
+            raise ValueError(f"Camera.from_rays: origins and directions must both be (H,W,3), got {origins.shape} "
+                             f"and {directions.shape}")
+        length = np.linalg.norm(directions, axis=-1, keepdims=True)
+        if not (np.isfinite(length) & (length > 0)).all():
+            raise ValueError("Camera.from_rays: every direction must be finite and not zero")
+        height, width = origins.shape[:2]
+        rays = np.empty((height, width, 8), np.float32)
+        rays[..., :3], rays[..., 3:6] = origins, directions / length
+        rays[..., 6], rays[..., 7] = near, far
+        return cls(np.eye(4), width, height, rays=rays.reshape(-1, 8))
 
     @classmethod
     def orthographic(cls, eye, target, up, ortho_width: float, width: int, height: int, **options) -> "Camera":
@@ -158,6 +186,9 @@ class Camera:
         offsets: sub-pixel position in [0,1)^2 of the sample, (0.5, 0.5) by default (pixel centres).
         This is the definition the native ray generator implements; tests use it as their reference.
         """
+        if self.rays is not None:
+            rays = self.rays.reshape(self.height, self.width, 8).astype(np.float64)
+            return rays[..., :3], rays[..., 3:6]
         ox, oy = (0.5, 0.5) if offsets is None else offsets
         half_x, half_y = self.image_plane_half_extent()
         shift_scale = 2 * max(half_x, half_y)

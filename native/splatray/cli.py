@@ -1,5 +1,6 @@
 """Command line: `python -m splatray render SCENE --out image.exr|png [camera and render options]`,
-`python -m splatray convert IN OUT [--sh-degree D] [format options]` and `python -m splatray info FILE`."""
+`python -m splatray convert IN OUT [--sh-degree D] [format options]`, `python -m splatray info FILE` and
+`python -m splatray mesh CLOUD --out mesh.glb|obj|ply [meshing options]`."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from .denoise import INPUT_PASSES, PREFILTERS, QUALITIES, DenoiseSettings, denoi
 from .imageio import write_image
 from .io import FORMATS, SplatFileError, format_of, load, read, recorded_color_space, save
 from .io.formats import by_suffix, suffixes, writable
+from .meshing import MESH_SUFFIXES, STAGES, MeshSettings, mesh_cloud, save_mesh
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .scene import COLOR_SPACES, Scene
 from .train.cli import add_train_parser
@@ -129,6 +131,62 @@ def _run_convert(args) -> int:
     return 0
 
 
+def _add_mesh_parser(subparsers) -> None:
+    defaults = MeshSettings()
+    p = subparsers.add_parser("mesh", help="turn a splat file into a textured mesh",
+                              description="Find the surface of a Gaussian scene (median depths from views all around "
+                                          "it, fused into a TSDF), decimate it, unwrap it (xatlas) and bake its "
+                                          "texture from the splats. Writes .glb (texture inside), .obj (+ .mtl and "
+                                          ".png beside it) or .ply (vertex colours).")
+    p.add_argument("cloud", help="splat file")
+    p.add_argument("--out", required=True, help="mesh file (" + ", ".join(MESH_SUFFIXES) + ")")
+    p.add_argument("--voxel", type=float, help="voxel size of the surface, in scene units (default: the extent of "
+                                               f"the cloud's bulk / --resolution)")
+    p.add_argument("--resolution", type=int, default=defaults.resolution,
+                   help="voxels along the longest side when --voxel is not given")
+    p.add_argument("--views", type=int, default=defaults.views, help="depth renders around the cloud")
+    p.add_argument("--triangles", type=int, default=defaults.triangles, help="most triangles kept (at least 100)")
+    p.add_argument("--texture", type=int, default=defaults.texture, help="texture size in texels (up to 16384)")
+    p.add_argument("--padding", type=int, default=defaults.padding, help="texels between two charts of the atlas")
+    p.add_argument("--min-component", type=float, default=defaults.min_component,
+                   help="pieces smaller than this share of the largest one's area are dropped as floaters")
+    p.add_argument("--color-space", choices=COLOR_SPACES,
+                   help="what the splats' colours are (default: what eval.json beside the file records, else srgb)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(run=_run_mesh)
+
+
+def _run_mesh(args) -> int:
+    if not args.out.lower().endswith(MESH_SUFFIXES):
+        raise ValueError(f"{args.out}: the name must end in one of {', '.join(MESH_SUFFIXES)}")
+    settings = MeshSettings(voxel=args.voxel, resolution=args.resolution, views=args.views,
+                            triangles=args.triangles, texture=args.texture, padding=args.padding,
+                            min_component=args.min_component)
+    decoded = read(args.cloud)
+    bars: dict = {}
+
+    def progress(stage: str, fraction: float) -> bool:
+        if stage not in bars:
+            for bar in bars.values():
+                bar.update(100 - bar.n)
+                bar.close()
+            bars[stage] = tqdm(total=100, desc=f"{STAGES.index(stage) + 1}/{len(STAGES)} {stage}", unit="%",
+                               disable=args.quiet, bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}")
+        bars[stage].update(100 * fraction - bars[stage].n)
+        return True
+
+    try:
+        mesh = mesh_cloud(decoded.cloud, settings,
+                          args.color_space or recorded_color_space(args.cloud, decoded.color_space), progress)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    written = save_mesh(mesh, args.out)
+    print(f"{', '.join(map(str, written))}: {len(mesh.faces):,} triangles, {len(mesh.vertices):,} vertices, "
+          f"texture {mesh.texture.shape[1]}x{mesh.texture.shape[0]}, voxel {mesh.voxel:.4g}", file=sys.stderr)
+    return 0
+
+
 def _add_info_parser(subparsers) -> None:
     p = subparsers.add_parser("info", help="describe a splat file",
                               description="Format, Gaussian count, SH degree, bounds, colour space and bytes per "
@@ -174,6 +232,7 @@ def main(argv=None) -> int:
     _add_render_parser(subparsers)
     _add_convert_parser(subparsers)
     _add_info_parser(subparsers)
+    _add_mesh_parser(subparsers)
     add_train_parser(subparsers)
     args = parser.parse_args(argv)
     try:

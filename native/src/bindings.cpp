@@ -230,6 +230,12 @@ NB_MODULE(_core, m) {
         .def_rw("focus_distance", &CameraDesc::focus_distance)
         .def_rw("clip_start", &CameraDesc::clip_start)
         .def_rw("clip_end", &CameraDesc::clip_end)
+        .def("set_rays", [](CameraDesc& c, CArray<const float, -1, 8> rays) {
+            if (rays.shape(0) != size_t(c.width) * size_t(c.height))
+                throw std::invalid_argument("camera: the rays must number width x height");
+            c.rays = rays.data();
+        }, "rays"_a, nb::keep_alive<1, 2>(),
+             "Pixel (x, y) traces rays[y * width + x]: origin, unit direction, tnear, tfar (kept alive with it).")
         .def_prop_ro("tile_count", [](const CameraDesc& c) { return tile_count(c); })
         .def("validate", [](const CameraDesc& c) { validate(c); },
              "Raises ValueError for a camera out of range or whose rays the ray tracer cannot take.");

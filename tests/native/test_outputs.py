@@ -31,7 +31,7 @@ def test_the_table_makes_the_image():
     assert tuple(OUTPUTS) == tuple(row[0] for row in _core.OUTPUTS)
     assert [f.name for f in dataclasses.fields(sr.Image)] == list(OUTPUTS) + ["stats"]
     assert {name: (o.channels, o.dtype.name) for name, o in OUTPUTS.items()} == {
-        "rgba": (4, "float32"), "depth": (1, "float32"), "hits": (1, "int32"), "normal": (3, "float32"),
+        "rgba": (4, "float32"), "depth": (1, "float32"), "median_depth": (1, "float32"), "hits": (1, "int32"), "normal": (3, "float32"),
         "denoising_albedo": (3, "float32"), "denoising_normal": (3, "float32"), "samples": (1, "int32"), "gaussian_alpha": (1, "float32"),
         "surface_coverage": (1, "float32")}
 

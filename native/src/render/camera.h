@@ -1,7 +1,9 @@
 // Camera ray generation; the definition is Camera.pixel_rays in splatray/camera.py (plus the thin lens).
 #pragma once
 
+#include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <stdexcept>
 #include <string>
 
@@ -18,10 +20,14 @@ struct CameraDesc {
     float offset_x = 0, offset_y = 0;  // lens shift on that plane
     float aperture_radius = 0, focus_distance = 1;
     float clip_start = 0, clip_end = INFINITY;
+    // A camera of given rays (Camera.from_rays), when set: pixel (x, y) traces rays[y * width + x], eight floats
+    // each (origin, unit direction, tnear, tfar), and the fields above are unused.
+    const float* rays = nullptr;
 
     // A world-space ray with unit direction through image position (x, y) in pixels from the top-left corner;
     // (lens_u, lens_v) in [0,1)^2 picks the point on the lens.
     Ray generate(float x, float y, float lens_u, float lens_v) const {
+        if (rays) return given_ray(x, y);
         const float px = (2 * x / width - 1) * half_x + offset_x;
         const float py = (1 - 2 * y / height) * half_y + offset_y;
         Vec3 origin, direction;
@@ -47,6 +53,17 @@ struct CameraDesc {
         ray.direction = world_direction * scale;
         ray.tnear = ray.start = clip_start / axial / scale;
         ray.tfar = clip_end / axial / scale;
+        return ray;
+    }
+
+    Ray given_ray(float x, float y) const {
+        const int column = std::min(std::max(int(x), 0), width - 1), row = std::min(std::max(int(y), 0), height - 1);
+        const float* r = rays + 8 * (size_t(row) * size_t(width) + size_t(column));
+        Ray ray;
+        ray.origin = Vec3(r[0], r[1], r[2]);
+        ray.direction = Vec3(r[3], r[4], r[5]);
+        ray.tnear = ray.start = r[6];
+        ray.tfar = r[7];
         return ray;
     }
 };
@@ -79,6 +96,16 @@ inline void validate(const CameraDesc& c) {
         if (!(reach <= kMaxCoordinate))
             fail("its rays start beyond +-1e18 from the origin (at " + std::to_string(reach) +
                  "), where the ray tracer cannot go");
+    }
+    const size_t count = c.rays ? size_t(c.width) * size_t(c.height) : 0;
+    for (size_t i = 0; i < count; ++i) {
+        const float* r = c.rays + 8 * i;
+        const float norm = std::sqrt(r[3] * r[3] + r[4] * r[4] + r[5] * r[5]);
+        bool within = std::fabs(norm - 1) < 1e-3f && r[6] >= 0 && std::isfinite(r[6]) && r[7] >= r[6];
+        for (int k = 0; k < 3; ++k) within = within && std::fabs(r[k]) <= kMaxCoordinate;
+        if (!within)
+            fail("ray " + std::to_string(i) + " needs an origin within +-1e18, a unit direction and " +
+                 "0 <= tnear <= tfar");
     }
 }
 

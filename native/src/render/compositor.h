@@ -1,6 +1,8 @@
 // Front-to-back compositing of Gaussian hits along one ray, shared by every particle method.
 #pragma once
 
+#include <limits>
+
 #include "math/sh.h"
 #include "render/colour.h"
 #include "render/settings.h"
@@ -14,6 +16,7 @@ struct GaussianSegment {
     Vec3 radiance;        // the composite of the colours as the clouds store them, where asked for (training's)
     float transmittance = 1;
     float depth_sum = 0;  // sum of weight * t, weight = T * alpha
+    float median_t = std::numeric_limits<float>::infinity();  // where the transmittance crosses 0.5
     uint32_t composited = 0;
     uint32_t traversals = 0;
     SurfaceHit surface;
@@ -78,6 +81,7 @@ public:
         if (stored_) segment.radiance += color.lit() * weight;
         segment.light.add(color, weight);
         segment.depth_sum += weight * hit.t;
+        if (segment.transmittance >= 0.5f && segment.transmittance - weight < 0.5f) segment.median_t = hit.t;
         segment.transmittance *= 1 - hit.alpha;
         ++segment.composited;
         return segment.transmittance >= settings_.transmittance_min;

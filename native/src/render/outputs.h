@@ -16,6 +16,8 @@ enum class Reduction { mean, sum, weighted_mean };
 #define SPLATRAY_OUTPUTS(X)                                                                                      \
     X(rgba, 4, mean, "linear premultiplied RGBA over transparent black")                                          \
     X(depth, 1, weighted_mean, "alpha-weighted distance along the camera ray, inf where empty")                   \
+    X(median_depth, 1, weighted_mean, "distance where the camera ray's transmittance crosses 0.5 (the Gaussians "   \
+                                      "in front of the first surface, else that surface), inf where it never does")  \
     X(hits, 1, sum, "Gaussians composited on the camera rays, summed over samples")                               \
     X(normal, 3, mean, "shading normal of the first surface (0 where none)")                                      \
     X(denoising_albedo, 3, mean, "the denoiser's albedo guide: colour of the first visible matter, Gaussians and "  \

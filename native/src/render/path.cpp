@@ -241,6 +241,7 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             out.gaussian_alpha += covered;
             out.depth_sum += segment.depth_sum;
             out.depth_weight += 1 - segment.transmittance;
+            if (!std::isfinite(out.median_depth)) out.median_depth = segment.median_t;
         }
         if (guides) {
             out.denoising_albedo += guide_throughput * gaussians;
@@ -278,6 +279,7 @@ PathSample trace_path(const Scene& scene, const Ray& camera_ray, const GaussianS
             out.surface_coverage = 1;
             out.depth_sum += visible * segment.surface.t;
             out.depth_weight += visible;
+            if (!std::isfinite(out.median_depth)) out.median_depth = segment.surface.t;
             out.normal = si.ns;
         }
         if (passes_through) {

@@ -1,6 +1,9 @@
 // Light transport from a camera ray's first Gaussian segment on: surfaces, lights, world, bounces.
 #pragma once
 
+#include <cmath>
+#include <limits>
+
 #include "render/compositor.h"
 #include "render/outputs.h"
 #include "render/sampler.h"
@@ -15,6 +18,7 @@ struct PathSample {
     float gaussian_alpha = 0;    // the Gaussians' alpha in front of the first surface (a matte of the splats)
     float surface_coverage = 0;  // 1 where the camera ray reaches an opaque surface (a matte of the meshes)
     float depth_sum = 0, depth_weight = 0;  // weighted distance along the camera ray
+    float median_depth = std::numeric_limits<float>::infinity();  // where the transmittance crosses 0.5
     Vec3 normal;                            // of the first surface
     Vec3 denoising_albedo, denoising_normal;  // the denoiser's guides (outputs.h)
     uint32_t composited = 0, traversals = 0;
@@ -24,6 +28,11 @@ struct PathSample {
         switch (output) {
             case Output::rgba: v[0] = radiance.x, v[1] = radiance.y, v[2] = radiance.z, v[3] = alpha; return;
             case Output::depth: v[0] = depth_sum, v[1] = depth_weight; return;
+            case Output::median_depth: {
+                const bool crossed = std::isfinite(median_depth);  // a sample that never crosses has no weight
+                v[0] = crossed ? median_depth : 0, v[1] = crossed ? 1 : 0;
+                return;
+            }
             case Output::hits: v[0] = float(composited); return;
             case Output::normal: v[0] = normal.x, v[1] = normal.y, v[2] = normal.z; return;
             case Output::denoising_albedo:

@@ -278,7 +278,7 @@ public:
             }
             field_.resize(kept);
             ++samples;
-            const double mid = 0.5 * (t + t_next), x = s.optical_depth;
+            const double step_start = t, mid = 0.5 * (t + t_next), x = s.optical_depth;
             t = t_next;
             if (!(x > 0)) continue;
             const double absorbed = -std::expm1(-x);
@@ -289,6 +289,9 @@ public:
                 segment.light.add_scaled(s.split, float(s.radiance_weight));
                 segment.depth_sum += float(transmittance * absorbed * mid);
             }
+            // Within a step the density is taken as even: T falls as e^(-x s) over its fraction s.
+            if (transmittance >= 0.5 && transmittance * (1 - absorbed) < 0.5)
+                segment.median_t = float(step_start + (t_next - step_start) * std::log(2 * transmittance) / x);
             transmittance *= 1 - absorbed;
             if (observer_) {
                 s.radiance = segment.radiance;
