@@ -1,9 +1,10 @@
 """Operators: import and export splat files (io_splats), edit Gaussian clouds (edit), optimize (train) a scene
-from a dataset in the background (optimize), colour management for splats (colour)."""
+from a dataset in the background (optimize), colour management for splats (colour), splats to a textured mesh
+(mesh)."""
 
-from . import colour, edit, io_splats, optimize
+from . import colour, edit, io_splats, mesh, optimize
 
-MODULES = (io_splats, edit, optimize, colour)
+MODULES = (io_splats, edit, optimize, colour, mesh)
 
 
 def register() -> None:
