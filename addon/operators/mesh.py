@@ -69,7 +69,7 @@ class SPLATRAY_OT_splats_to_mesh(bpy.types.Operator):
 
     voxel: FloatProperty(name="Voxel Size", default=0.0, min=0.0, subtype="DISTANCE",
                          description="Voxel size of the surface in object units (0: the cloud's extent / Resolution)")
-    resolution: IntProperty(name="Resolution", default=256, min=8, max=2048,
+    resolution: IntProperty(name="Resolution", default=192, min=8, max=2048,
                             description="Voxels along the longest side when Voxel Size is 0")
     triangles: IntProperty(name="Triangles", default=200_000, min=100, description="Most triangles kept")
     texture: IntProperty(name="Texture Size", default=2048, min=16, max=16384, description="Texels on a side")

@@ -16,6 +16,7 @@ from skimage.draw import polygon
 import splatray as sr
 from splatray.cli import main
 from splatray.meshing import MeshSettings, mesh_cloud, save_mesh
+from splatray.meshing.texture import unwrap
 
 from mesh_fixtures import box_points, flat_cloud, sphere_points
 
@@ -125,25 +126,36 @@ def test_the_box_is_found():
     assert mesh.area == pytest.approx(24, rel=0.02)
 
 
-def test_the_charts_lie_in_the_image_and_do_not_overlap(painted_sphere):
-    mesh, settings = painted_sphere
-    size = settings.texture
-    assert (mesh.uvs >= 0).all() and (mesh.uvs <= 1).all()
-    # Charts: triangles joined through shared UV vertices. Each drawn by scikit-image; no texel in two charts.
-    edges = np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(mesh.uvs),) * 2)
+def overlapping_texels(faces, uvs, size) -> int:
+    """Texels that two charts claim: charts are triangles joined through shared UV vertices, each triangle drawn
+    by scikit-image."""
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(uvs),) * 2)
     count, vertex_chart = connected_components(graph, directed=False)
     assert count > 1
     owner = np.full((size, size), -1)
     overlaps = 0
-    for face in mesh.faces:
-        uv = mesh.uvs[face]
+    for face in faces:
+        uv = uvs[face]
         rows, columns = polygon((1 - uv[:, 1]) * size - 0.5, uv[:, 0] * size - 0.5, (size, size))
         chart = vertex_chart[face[0]]
         overlaps += int(((owner[rows, columns] != -1) & (owner[rows, columns] != chart)).sum())
         owner[rows, columns] = chart
-    assert overlaps == 0
     assert (owner >= 0).mean() > 0.3  # the packing uses the image
+    return overlaps
+
+
+def test_the_charts_lie_in_the_image_and_do_not_overlap(painted_sphere):
+    mesh, settings = painted_sphere
+    assert (mesh.uvs >= 0).all() and (mesh.uvs <= 1).all()
+    assert overlapping_texels(mesh.faces, mesh.uvs, settings.texture) == 0
+    # A mesh unwrapped in blocks (3 x 3 tiles here), as large ones are.
+    welded_mesh = welded(mesh)
+    source, faces, uvs = unwrap(welded_mesh.vertices, welded_mesh.faces, welded_mesh.vertex_normals, 512, 4,
+                                block_triangles=1000)
+    assert (uvs >= 0).all() and (uvs <= 1).all()
+    np.testing.assert_array_equal(welded_mesh.vertices[source][faces].shape, (len(welded_mesh.faces), 3, 3))
+    assert overlapping_texels(faces, uvs, 512) == 0
 
 
 def test_the_texture_shows_the_patch_colours(painted_sphere, tmp_path):

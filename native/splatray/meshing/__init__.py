@@ -31,8 +31,8 @@ class MeshSettings:
     piece's is a floater and dropped. method: the render method of the depth and texture rays."""
 
     voxel: float | None = None
-    resolution: int = 256
-    views: int = 64
+    resolution: int = 192
+    views: int = 48
     triangles: int = 200_000
     texture: int = 2048
     padding: int = 4

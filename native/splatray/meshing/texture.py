@@ -10,6 +10,7 @@ import xatlas
 from scipy.ndimage import distance_transform_edt
 
 from ..camera import Camera
+from ..cloud import morton_order
 from ..scene import Scene
 
 OUTSIDE_VOXELS = 2.0  # a texel's ray starts this far outside the surface ...
@@ -18,29 +19,52 @@ MIN_ALPHA = 0.05      # a texel whose ray met less than this is a gutter (filled
 RAYS_PER_BATCH = 1 << 20
 
 
-def unwrap(vertices, faces, normals, size: int, padding: int, attempts: int = 3):
-    """xatlas charts packed into one size x size atlas with `padding` texels between charts; returns the vertex
-    of the input each new vertex copies (n,), the new faces (m,3) and their UVs (n,2), v up (OBJ's convention)."""
-    atlas = xatlas.Atlas()
-    atlas.add_mesh(np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.uint32),
-                   np.ascontiguousarray(normals, np.float32))
-    pack = xatlas.PackOptions()
-    pack.resolution, pack.padding, pack.bilinear = size, padding, True
-    # xatlas estimates the texels per unit that fill `resolution`, but may then need a larger atlas: ask again
-    # for one atlas of any size (resolution 0, else it makes pages) at a density scaled down to fit.
-    for _ in range(attempts):
-        atlas.generate(xatlas.ChartOptions(), pack)
-        if atlas.atlas_count != 1:
-            raise ValueError(f"mesh: xatlas made {atlas.atlas_count} atlases, not one")
-        largest = max(atlas.width, atlas.height)
-        if largest <= size:
-            break
-        pack.resolution, pack.texels_per_unit = 0, atlas.texels_per_unit * size / largest * 0.99
-    source, new_faces, uvs = atlas[0]
-    # The UVs are normalised by xatlas's atlas; measured in our image, the charts shrink a little if it is larger.
-    uvs = uvs * (np.array([atlas.width, atlas.height]) / max(size, largest))
+BLOCK_TRIANGLES = 16_000  # xatlas's packing time grows faster than its charts: larger meshes are unwrapped in blocks
+PACKING = 0.7             # the share of an atlas that xatlas's charts fill, to estimate their texel density
+
+
+def unwrap(vertices, faces, normals, size: int, padding: int, block_triangles: int = BLOCK_TRIANGLES):
+    """UVs (v up, OBJ's convention) in one size x size image with `padding` texels between charts: returns the
+    vertex of the input each new vertex copies (n,), the new faces (m,3) and their UVs (n,2).
+
+    A mesh of more than `block_triangles` is cut into k x k blocks of nearby triangles (Morton order of their
+    centroids), each unwrapped by xatlas into its own tile of the image."""
+    vertices, faces = np.asarray(vertices, np.float32), np.asarray(faces, np.int64)
+    tiles = int(np.ceil(np.sqrt(len(faces) / block_triangles)))
+    order = morton_order(vertices[faces].mean(1)) if tiles > 1 else np.arange(len(faces))
+    tile = size // tiles
+    sources, new_faces, all_uvs, offset = [], [], [], 0
+    for index, block in enumerate(np.array_split(order, tiles * tiles)):
+        used, local = np.unique(faces[block], return_inverse=True)
+        source, block_faces, uvs = _unwrap_block(vertices[used], local.reshape(-1, 3), normals[used], tile, padding)
+        row, column = divmod(index, tiles)
+        pixels = uvs * (tile - 2) + 1 + np.array([column, row]) * tile  # a texel of margin at each tile's side
+        sources.append(used[source])
+        new_faces.append(block_faces + offset)
+        all_uvs.append(pixels / size)
+        offset += len(source)
+    uvs = np.concatenate(all_uvs)
     uvs[:, 1] = 1 - uvs[:, 1]
-    return source.astype(np.int64), new_faces.astype(np.int64), uvs.astype(np.float32)
+    return np.concatenate(sources), np.concatenate(new_faces), uvs.astype(np.float32)
+
+
+def _unwrap_block(vertices, faces, normals, size: int, padding: int):
+    """xatlas's charts packed at the texel density estimated to fill a size x size tile, in one pass (asked for a
+    resolution, xatlas searches for the density, packing many times); the UVs, in [0, 1] of the tile, are then
+    scaled to fill it."""
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(vertices, faces.astype(np.uint32), np.ascontiguousarray(normals, np.float32))
+    area = 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                                         vertices[faces[:, 2]] - vertices[faces[:, 0]]), axis=1).sum()
+    pack = xatlas.PackOptions()
+    pack.padding, pack.bilinear, pack.blockAlign = padding, True, True
+    pack.texels_per_unit = float(np.sqrt(PACKING * size * size / max(area, 1e-30)))
+    atlas.generate(xatlas.ChartOptions(), pack)
+    if atlas.atlas_count != 1:
+        raise ValueError(f"mesh: xatlas made {atlas.atlas_count} atlases, not one")
+    source, new_faces, uvs = atlas[0]
+    uvs = uvs * (np.array([atlas.width, atlas.height]) / max(atlas.width, atlas.height))
+    return source.astype(np.int64), new_faces.astype(np.int64), uvs
 
 
 def texel_coordinates(uvs: np.ndarray, size: int) -> np.ndarray:
@@ -112,7 +136,12 @@ def bake(cloud, color_space: str, vertices, normals, faces, uvs, size: int, voxe
         tri, w = faces[triangles[begin:end]], weights[begin:end, :, None]
         points = (vertices[tri] * w).sum(1)
         normal = (normals[tri] * w).sum(1)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        # Where the vertex normals cancel (a degenerate corner), the triangle's own, else any direction.
+        flat = np.linalg.norm(normal, axis=1) < 1e-6
+        normal[flat] = np.cross(vertices[tri[flat, 1]] - vertices[tri[flat, 0]],
+                                vertices[tri[flat, 2]] - vertices[tri[flat, 0]])
+        normal[np.linalg.norm(normal, axis=1) < 1e-12] = (0.0, 0.0, 1.0)
+        normal /= np.linalg.norm(normal, axis=1, keepdims=True)
         width = 1024
         rows = -(-len(points) // width)
         pad = rows * width - len(points)
