@@ -11,9 +11,11 @@ IoU (the mesh's coverage against the cloud's alpha > 0.5); the time of each stag
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -107,6 +109,8 @@ def main() -> int:
     parser.add_argument("--cloud", type=Path, help="a cloud trained on lego_200 (default: train one)")
     parser.add_argument("--train-minutes", type=float, default=10.0)
     parser.add_argument("--spp", type=int, default=4)
+    parser.add_argument("--resolution", type=int, help="voxels along the longest side (default MeshSettings')")
+    parser.add_argument("--views", type=int, help="depth views (default MeshSettings')")
     args = parser.parse_args()
     out = output_folder(args)
     data = data_path("lego_200")
@@ -114,19 +118,20 @@ def main() -> int:
     cloud_path = args.cloud or train(data, work / "lego", args.train_minutes)
     cloud = sr.load(cloud_path)
     settings = MeshSettings(resolution=64, triangles=20_000, texture=512) if args.quick else MeshSettings()
+    settings = replace(settings, **{k: getattr(args, k) for k in ("resolution", "views") if getattr(args, k)})
     load = cpu_load()
 
-    stage_start, stage_seconds = {}, {}
+    stage_start = {}
 
     def progress(stage, fraction):
-        now = time.perf_counter()
-        if stage not in stage_start:
-            stage_start[stage] = now
-        stage_seconds[stage] = now - stage_start[stage]
+        stage_start.setdefault(stage, time.perf_counter())
 
     start = time.perf_counter()
     mesh = mesh_cloud(cloud, settings, "srgb", progress)
-    seconds = time.perf_counter() - start
+    end = time.perf_counter()
+    seconds = end - start
+    starts = list(stage_start.values()) + [end]  # a stage lasts until the next one begins
+    stage_seconds = {stage: starts[i + 1] - starts[i] for i, stage in enumerate(stage_start)}
     work.mkdir(parents=True, exist_ok=True)
     save_mesh(mesh, work / "lego.obj")  # and lego.png, the texture the scene below reads
     scene = mesh_scene(mesh, work / "lego.png")
@@ -143,11 +148,12 @@ def main() -> int:
         if first is None:
             first = {"photo": photo, "cloud": cloud_rgb, "mesh (texture)": mesh_rgb}
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "view"}
-    evaluation = (cloud_path.parent / "eval.json")
+    evaluation = cloud_path.parent / "eval.json"  # what the trainer recorded beside the cloud
+    trained = json.loads(evaluation.read_text()) if evaluation.exists() else None
     result = {
         "cloud": str(cloud_path), "gaussians": len(cloud),
-        "cloud_note": evaluation.read_text().split('"train_seconds":')[1].split(",")[0].strip() + " s of training"
-        if evaluation.exists() else "trained elsewhere",
+        "cloud_note": f"{trained['train_seconds'] / 60:.0f} minutes of training, {trained['psnr']:.2f} dB held out"
+        if trained else "trained elsewhere",
         "settings": settings.__dict__,
         "mesh": {"triangles": len(mesh.faces), "vertices": len(mesh.vertices), "texture": mesh.texture.shape[0],
                  "voxel": mesh.voxel, "seconds": seconds, "stage_seconds": stage_seconds},
