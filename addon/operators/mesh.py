@@ -71,6 +71,9 @@ class SPLATRAY_OT_splats_to_mesh(bpy.types.Operator):
                          description="Voxel size of the surface in object units (0: the cloud's extent / Resolution)")
     resolution: IntProperty(name="Resolution", default=192, min=8, max=2048,
                             description="Voxels along the longest side when Voxel Size is 0")
+    truncation: FloatProperty(name="Truncation", default=2.0, min=1.0, max=64.0,
+                              description="The distance field's band in voxels (wider: fuller thin parts and "
+                                          "silhouette, rounder edges)")
     triangles: IntProperty(name="Triangles", default=200_000, min=100, description="Most triangles kept")
     texture: IntProperty(name="Texture Size", default=2048, min=16, max=16384, description="Texels on a side")
     padding: IntProperty(name="Padding", default=4, min=0, max=64, description="Texels between two UV charts")
@@ -82,7 +85,8 @@ class SPLATRAY_OT_splats_to_mesh(bpy.types.Operator):
 
     def settings(self):
         from splatray.meshing import MeshSettings
-        return MeshSettings(voxel=self.voxel or None, resolution=self.resolution, triangles=self.triangles,
+        return MeshSettings(voxel=self.voxel or None, resolution=self.resolution, truncation=self.truncation,
+                            triangles=self.triangles,
                             texture=self.texture, padding=self.padding)
 
     def start(self, context):

@@ -145,6 +145,8 @@ def _add_mesh_parser(subparsers) -> None:
     p.add_argument("--resolution", type=int, default=defaults.resolution,
                    help="voxels along the longest side when --voxel is not given")
     p.add_argument("--views", type=int, default=defaults.views, help="depth renders around the cloud")
+    p.add_argument("--truncation", type=float, default=defaults.truncation,
+                   help="the distance field's band in voxels (wider: fuller thin parts and silhouette, rounder edges)")
     p.add_argument("--triangles", type=int, default=defaults.triangles, help="most triangles kept (at least 100)")
     p.add_argument("--texture", type=int, default=defaults.texture, help="texture size in texels (up to 16384)")
     p.add_argument("--padding", type=int, default=defaults.padding, help="texels between two charts of the atlas")
@@ -160,7 +162,7 @@ def _run_mesh(args) -> int:
     if not args.out.lower().endswith(MESH_SUFFIXES):
         raise ValueError(f"{args.out}: the name must end in one of {', '.join(MESH_SUFFIXES)}")
     settings = MeshSettings(voxel=args.voxel, resolution=args.resolution, views=args.views,
-                            triangles=args.triangles, texture=args.texture, padding=args.padding,
+                            truncation=args.truncation, triangles=args.triangles, texture=args.texture, padding=args.padding,
                             min_component=args.min_component)
     decoded = read(args.cloud)
     bars: dict = {}

@@ -161,15 +161,20 @@ def test_the_charts_lie_in_the_image_and_do_not_overlap(painted_sphere):
 def test_the_texture_shows_the_patch_colours(painted_sphere, tmp_path):
     mesh, settings = painted_sphere
     save_mesh(mesh, tmp_path / "sphere.glb")
-    loaded = trimesh.load(tmp_path / "sphere.glb", force="mesh")
+    loaded = trimesh.load(tmp_path / "sphere.glb", force="mesh", process=False)
     texture = np.asarray(loaded.visual.material.baseColorTexture.convert("RGB"), float) / 255
     size = texture.shape[0]
-    uv, position = loaded.visual.uv, loaded.vertices
-    texel = texture[np.clip(((1 - uv[:, 1]) * size).astype(int), 0, size - 1),
-                    np.clip((uv[:, 0] * size).astype(int), 0, size - 1)]
-    away = np.minimum(np.abs(position[:, 0]), np.abs(position[:, 2])) > 0.15
+    # The texel under each triangle's centroid, for the triangles that cover a texel or more (xatlas gives the
+    # slivers that decimation leaves no area in the atlas).
+    uv = loaded.visual.uv[loaded.faces]
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) * size * size
+    centre, position = uv.mean(1), loaded.vertices[loaded.faces].mean(1)
+    texel = texture[np.clip(((1 - centre[:, 1]) * size).astype(int), 0, size - 1),
+                    np.clip((centre[:, 0] * size).astype(int), 0, size - 1)]
+    away = (np.minimum(np.abs(position[:, 0]), np.abs(position[:, 2])) > 0.15) & (uv_area >= 1)
     patch = (position[:, 0] > 0).astype(int) + 2 * (position[:, 2] > 0)
-    assert away.sum() > 100
+    assert away.sum() > 1000
     assert np.abs(texel[away] - PATCH_COLOURS[patch[away]]).max() <= 2 / 255
 
 

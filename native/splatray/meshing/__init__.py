@@ -26,13 +26,15 @@ STAGES = ("views", "surface", "decimate", "unwrap", "bake")
 @dataclass(frozen=True)
 class MeshSettings:
     """voxel: the TSDF's voxel size (scene units); None: the cloud's extent / resolution.
-    views: median-depth renders around the cloud. triangles: the most the mesh keeps. texture: its size (square).
+    views: median-depth renders around the cloud. truncation: the TSDF's band, in voxels (wider fills out thin
+    parts and the silhouette, and rounds edges more: docs/meshing.md). triangles: the most the mesh keeps. texture: its size (square).
     padding: texels between two charts. min_component: a piece whose area is under this share of the largest
     piece's is a floater and dropped. method: the render method of the depth and texture rays."""
 
     voxel: float | None = None
     resolution: int = 192
     views: int = 48
+    truncation: float = 2.0
     triangles: int = 200_000
     texture: int = 2048
     padding: int = 4
@@ -46,6 +48,8 @@ class MeshSettings:
             raise ValueError(f"mesh: resolution {self.resolution} must be in [8, 2048] voxels")
         if self.views < 6:
             raise ValueError(f"mesh: views {self.views} must be at least 6")
+        if not 1 <= self.truncation <= 64:
+            raise ValueError(f"mesh: truncation {self.truncation} must be in [1, 64] voxels")
         if self.triangles < MIN_TRIANGLES:
             raise ValueError(f"mesh: triangles {self.triangles} must be at least {MIN_TRIANGLES}")
         if not 16 <= self.texture <= MAX_TEXTURE:
@@ -85,7 +89,8 @@ def mesh_cloud(cloud, settings: MeshSettings = MeshSettings(), color_space: str 
         return render(scene, camera, method=settings.method, outputs=outputs, progress=lambda _: report.poll())
 
     grid = surface.fusion_grid(cloud, settings.voxel, settings.resolution)
-    tsdf, weight = surface.fuse(cloud, color_space, grid, settings.views, render_with, report.stage("views"))
+    tsdf, weight = surface.fuse(cloud, color_space, grid, settings.views, settings.truncation, render_with,
+                                report.stage("views"))
     report("surface", 0.0)
     welded = surface.extract(tsdf, weight, grid, settings.min_component)
     del tsdf, weight

@@ -7,13 +7,13 @@ import math
 
 import numpy as np
 import trimesh
+from scipy.ndimage import minimum_filter
 from skimage.measure import marching_cubes
 
 from ..camera import Camera
 from ..scene import Scene
 
 VIEW_FOV_DEG = 40.0
-TRUNCATION_VOXELS = 2.0  # the TSDF's band: a voxel further behind a view's depth than this learns nothing from it
 
 
 class Grid:
@@ -61,11 +61,13 @@ def view_cameras(grid: Grid, count: int) -> list[Camera]:
     return cameras
 
 
-def integrate(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, camera: Camera, depth: np.ndarray) -> None:
+def integrate(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, camera: Camera, depth: np.ndarray,
+              truncation_voxels: float) -> None:
     """Fuses one view's median depth (distance along each pixel's ray; inf where the ray met nothing) into the
     running means `tsdf` (grid.shape, truncated to [-1, 1], positive outside) and their `weight`s, in place, one
-    slab of constant x at a time (camera coordinates are affine in the voxel's index)."""
-    truncation = TRUNCATION_VOXELS * grid.voxel
+    slab of constant x at a time (camera coordinates are affine in the voxel's index). A voxel further than
+    `truncation_voxels` behind a view's depth learns nothing from it."""
+    truncation = truncation_voxels * grid.voxel
     rotation = camera.matrix[:3, :3]
     half_x, half_y = camera.image_plane_half_extent()
     step = (grid.voxel * rotation).astype(np.float32)  # camera-space step of one voxel along each grid axis (rows)
@@ -82,7 +84,7 @@ def integrate(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, camera: Camera, 
         seen = (ahead > 0) & (column >= 0) & (column < camera.width) & (row >= 0) & (row < camera.height)
         observed = depth[np.where(seen, row, 0).astype(np.intp), np.where(seen, column, 0).astype(np.intp)]
         distance = observed - np.sqrt((local * local).sum(-1))
-        update = seen & (distance >= -truncation)  # further behind, the view says nothing of the voxel
+        update = seen & (distance >= -truncation)  # further behind (or NaN), the view says nothing of the voxel
         value = np.minimum(distance / truncation, 1)
         w = weight[i]
         tsdf[i] = np.where(update, (tsdf[i] * w + value) / (w + 1), tsdf[i])
@@ -108,7 +110,8 @@ def extract(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, min_component: flo
     return mesh
 
 
-def fuse(cloud, color_space: str, grid: Grid, views: int, render, progress) -> tuple[np.ndarray, np.ndarray]:
+def fuse(cloud, color_space: str, grid: Grid, views: int, truncation_voxels: float, render,
+         progress) -> tuple[np.ndarray, np.ndarray]:
     """The TSDF of the cloud from `views` median-depth renders; progress(fraction) after each."""
     scene = Scene()
     scene.add_cloud(cloud, color_space=color_space)
@@ -117,6 +120,11 @@ def fuse(cloud, color_space: str, grid: Grid, views: int, render, progress) -> t
     cameras = view_cameras(grid, views)
     for i, camera in enumerate(cameras):
         depth = render(scene, camera, outputs=("median_depth",)).median_depth
-        integrate(tsdf, weight, grid, camera, depth)
+        # Each voxel reads its nearest pixel: an empty one beside a silhouette, whose ray just missed the surface
+        # that crosses the voxel, would carve it away. Such pixels say nothing (NaN); views where the voxel lies
+        # well clear of the silhouette carve it if it is empty.
+        empty = np.isinf(depth)
+        depth[empty & (minimum_filter(depth, size=3) < np.inf)] = np.nan
+        integrate(tsdf, weight, grid, camera, depth, truncation_voxels)
         progress((i + 1) / len(cameras))
     return tsdf, weight

@@ -14,7 +14,7 @@ from ..cloud import morton_order
 from ..scene import Scene
 
 OUTSIDE_VOXELS = 2.0  # a texel's ray starts this far outside the surface ...
-INSIDE_VOXELS = 1.0   # ... and ends this far inside it
+INSIDE_VOXELS = 3.0   # ... and ends this far inside it
 MIN_ALPHA = 0.05      # a texel whose ray met less than this is a gutter (filled from its neighbours)
 RAYS_PER_BATCH = 1 << 20
 
