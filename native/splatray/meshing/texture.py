@@ -142,7 +142,7 @@ def bake(cloud, color_space: str, vertices, normals, faces, uvs, size: int, voxe
                                 vertices[tri[flat, 2]] - vertices[tri[flat, 0]])
         normal[np.linalg.norm(normal, axis=1) < 1e-12] = (0.0, 0.0, 1.0)
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        width = 1024
+        width = 1024  # the rays as an image of this width: the engine traces its pixels in 4 x 2 packets, in tiles
         rows = -(-len(points) // width)
         pad = rows * width - len(points)
         origins = np.concatenate([points + outside * normal, np.repeat(points[-1:] + outside * normal[-1:], pad, 0)])
