@@ -16,8 +16,9 @@ from .camera import Camera
 from .denoise import INPUT_PASSES, PREFILTERS, QUALITIES, DenoiseSettings, denoise
 from .imageio import write_image
 from .io import FORMATS, SplatFileError, format_of, load, read, recorded_color_space, save
+from . import meshing
 from .io.formats import by_suffix, suffixes, writable
-from .meshing import MESH_SUFFIXES, STAGES, MeshSettings, mesh_cloud, save_mesh
+from .meshing import MESH_SUFFIXES, STAGES, MeshSettings
 from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
 from .scene import COLOR_SPACES, Scene
 from .train.cli import add_poses_parser, add_train_parser
@@ -182,12 +183,12 @@ def _run_mesh(args) -> int:
         return True
 
     try:
-        mesh = mesh_cloud(decoded.cloud, settings,
-                          args.color_space or recorded_color_space(args.cloud, decoded.color_space), progress)
+        mesh = meshing.mesh_cloud(decoded.cloud, settings,
+                                  args.color_space or recorded_color_space(args.cloud, decoded.color_space), progress)
     finally:
         for bar in bars.values():
             bar.close()
-    written = save_mesh(mesh, args.out)
+    written = meshing.save_mesh(mesh, args.out)
     print(f"{', '.join(map(str, written))}: {len(mesh.faces):,} triangles, {len(mesh.vertices):,} vertices, "
           f"texture {mesh.texture.shape[1]}x{mesh.texture.shape[0]}, voxel {mesh.voxel:.4g}", file=sys.stderr)
     return 0

@@ -10,8 +10,7 @@ import trimesh
 from PIL import Image
 
 from ..io.files import write_atomically
-
-MESH_SUFFIXES = (".glb", ".obj", ".ply")
+from . import MESH_SUFFIXES
 
 
 def textured(mesh, material) -> trimesh.Trimesh:
