@@ -114,6 +114,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--train-minutes", type=float, default=20.0, help="0: structure from motion only")
     parser.add_argument("--eval-every", type=float, default=120.0)
+    parser.add_argument("--starts", nargs="+", choices=STARTS, default=STARTS, help="the training runs made")
     parser.add_argument("--out", type=Path, default=DOCS)
     args = parser.parse_args()
     folder = data_path(DATASET)
@@ -125,12 +126,16 @@ def main() -> int:
     runs = []
     if args.train_minutes > 0:
         shipped = load_dataset(folder)
-        runs.append(train(STARTS[0], shipped, shipped.points, shipped.colors, args.train_minutes, args.eval_every))
-        solved = load_dataset(sfm["folder"])
-        runs.append(train(STARTS[1], solved, solved.points, solved.colors, args.train_minutes, args.eval_every))
-        shipped.points = shipped.points[:0]
-        points, colors, start = initial_points(shipped, work / "triangulation")
-        runs.append(train(STARTS[2], shipped, points, colors, args.train_minutes, args.eval_every))
+        if STARTS[0] in args.starts:
+            runs.append(train(STARTS[0], shipped, shipped.points, shipped.colors, args.train_minutes,
+                              args.eval_every))
+        if STARTS[1] in args.starts:
+            solved = load_dataset(sfm["folder"])
+            runs.append(train(STARTS[1], solved, solved.points, solved.colors, args.train_minutes, args.eval_every))
+        if STARTS[2] in args.starts:
+            shipped.points = shipped.points[:0]
+            points, colors, start = initial_points(shipped, work / "triangulation")
+            runs.append(train(STARTS[2], shipped, points, colors, args.train_minutes, args.eval_every))
     result = {"dataset": DATASET, "nice": os.nice(0), "machine": machine_info(("splatray", "numpy", "pycolmap")),
               "load_before": load_before, "load_after": cpu_load(), "sfm": sfm, "train_minutes": args.train_minutes,
               "runs": runs}
@@ -139,7 +144,7 @@ def main() -> int:
               f"centre <= {100 * FLOORS['centre_fraction']:g}% of the extent":
                   sfm["max_centre_fraction"] <= FLOORS["centre_fraction"],
               f"SfM <= {FLOORS['sfm_seconds']:g} s": sfm["seconds"] <= FLOORS["sfm_seconds"]}
-    if runs:
+    if len(runs) == len(STARTS):
         shipped_db, photos_db, withheld_db = (run["final"]["psnr"] for run in runs)
         floors.update({f"photos alone >= {FLOORS['photos_db']:g} dB": photos_db >= FLOORS["photos_db"],
                        f"photos alone within {FLOORS['photos_gap_db']:g} dB of the shipped model":
