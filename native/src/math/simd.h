@@ -10,6 +10,13 @@
 #else
 #define SPLATRAY_SIMD_CLONES
 #endif
+// For what a SPLATRAY_SIMD_CLONES function calls in its loops: called, not inlined, it would be compiled for
+// baseline x86-64 alone.
+#if defined(__GNUC__)
+#define SPLATRAY_INLINE inline __attribute__((always_inline))
+#else
+#define SPLATRAY_INLINE inline
+#endif
 
 namespace splatray {
 

@@ -1,9 +1,12 @@
 // k-buffer method (3DGRT-style): each traversal keeps the k nearest hits beyond the last composited one.
 #include <algorithm>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <optional>
 #include <vector>
 
+#include "math/simd.h"
 #include "render/methods.h"
 
 namespace splatray {
@@ -26,6 +29,49 @@ namespace {
 struct Precedes {
     bool operator()(const GaussianHit& a, const GaussianHit& b) const { return precedes(a, b); }
 };
+
+// Each hit's place in the order of peaks: the peaks before it, and the equal ones stored before it. Positive
+// floats' bits order as integers, and 32-bit ones compare eight at a time under AVX2.
+SPLATRAY_SIMD_CLONES void rank_peaks(const int32_t* peaks, uint32_t n, uint32_t* ranks) {
+    for (uint32_t i = 0; i < n; ++i) {
+        const int32_t peak = peaks[i];
+        uint32_t rank = 0;
+        for (uint32_t j = 0; j < n; ++j) rank += uint32_t(peaks[j] < peak) + uint32_t((peaks[j] == peak) & (j < i));
+        ranks[i] = rank;
+    }
+}
+
+// The sorts' work space, one per thread (a k-buffer lives for one pass of one ray: its own would be allocated
+// for every ray).
+struct SortSpace {
+    std::vector<int32_t> peaks;
+    std::vector<uint32_t> ranks;
+    std::vector<GaussianHit> sorted;
+
+    static SortSpace& of_thread(size_t n) {
+        thread_local SortSpace work;
+        if (work.sorted.size() < n) {
+            work.peaks.resize(n);
+            work.ranks.resize(n);
+            work.sorted.resize(n);
+        }
+        return work;
+    }
+};
+
+// Sorts n hits (by precedes) through rank_peaks. Hits at one peak (rare: coincident Gaussians, or one Gaussian
+// in several instances) are then put in their index and instance order.
+void sort_by_rank(GaussianHit* hits, uint32_t n) {
+    SortSpace& work = SortSpace::of_thread(n);
+    for (uint32_t i = 0; i < n; ++i) std::memcpy(&work.peaks[i], &hits[i].t, sizeof(int32_t));
+    rank_peaks(work.peaks.data(), n, work.ranks.data());
+    for (uint32_t i = 0; i < n; ++i) work.sorted[work.ranks[i]] = hits[i];
+    for (uint32_t i = 1; i < n; ++i)
+        for (uint32_t j = i; j > 0 && work.sorted[j].t == work.sorted[j - 1].t &&
+                             precedes(work.sorted[j], work.sorted[j - 1]); --j)
+            std::swap(work.sorted[j], work.sorted[j - 1]);
+    std::copy(work.sorted.begin(), work.sorted.begin() + n, hits);
+}
 
 class KBuffer final : public HitCollector {
 public:
@@ -97,24 +143,26 @@ private:
         return cut;
     }
 
-    // Sorts the hits, keeping those of an earlier sort (a cut's scan) in order. For the few dozen hits of a pass
-    // an insertion sort beats std::sort although they come in far from sorted (on the seal 26 new hits a sort,
-    // shifted 17 places each on average): its loop mispredicts about once per hit, a quicksort's partitions on
-    // every other compare (5% of the render). Beyond 128 hits (a pass of the default k = 256 holds up to 512)
-    // its quadratic cost would take over.
+    // Sorts the hits, merging those of an earlier sort (a cut's scan) with the new ones. A pass's few dozen hits
+    // arrive from Embree far from sorted (on the seal 26 new hits a sort, 17 places from their spot on average):
+    // an insertion sort's shifts, or a quicksort's partitions, mispredict on every other compare (a fifth of a
+    // seal render), where ranking them (rank_hits) is branch-free and vectorises. Beyond kRankSortMax hits (a
+    // pass of the default k = 256 holds up to 512) its quadratic cost would take over.
     void sort_hits() {
-        constexpr size_t kInsertionSortMax = 128;
-        if (hits_.size() > kInsertionSortMax) {
-            std::sort(hits_.begin(), hits_.end(), Precedes());
-        } else {
-            for (size_t i = sorted_; i < hits_.size(); ++i) {
-                const GaussianHit hit = hits_[i];
-                size_t j = i;
-                for (; j > 0 && precedes(hit, hits_[j - 1]); --j) hits_[j] = hits_[j - 1];
-                hits_[j] = hit;
-            }
+        constexpr size_t kRankSortMax = 128;
+        const size_t n = hits_.size(), fresh = n - sorted_;
+        if (fresh == 0) return;
+        const auto tail = hits_.begin() + std::ptrdiff_t(sorted_);
+        if (fresh > kRankSortMax)
+            std::sort(tail, hits_.end(), Precedes());
+        else
+            sort_by_rank(&*tail, uint32_t(fresh));
+        if (sorted_ > 0) {
+            SortSpace& work = SortSpace::of_thread(n);
+            std::merge(hits_.begin(), tail, tail, hits_.end(), work.sorted.begin(), Precedes());
+            std::copy(work.sorted.begin(), work.sorted.begin() + std::ptrdiff_t(n), hits_.begin());
         }
-        sorted_ = hits_.size();
+        sorted_ = n;
     }
 
     size_t k_;
@@ -126,6 +174,7 @@ private:
     GaussianHit bound_{};  // the k-th nearest hit held, once bounded
     std::vector<GaussianHit> hits_;  // all in front of the bound; the first sorted_ in order
     size_t sorted_ = 0;
+
 };
 
 // The forward render's sink: the compositor itself.

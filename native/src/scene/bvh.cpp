@@ -95,9 +95,6 @@ void occluded1(RTCScene scene, TraceContext& context, RTCRay& ray) {
 #endif
 }
 
-// log(opacity * response) at the peak, d2 there.
-inline float peak_log_alpha(const Particle& p, double d2) { return p.log_opacity - float(0.5 * d2); }
-
 // Alpha of a peak whose log_alpha passed response.log_alpha_min (tested first: most candidates fail it, and then
 // no exp is taken); it may still fall under alpha_min, which the caller tests.
 inline float peak_alpha(float log_alpha, const GaussianResponse& response) {
@@ -139,21 +136,35 @@ void cloud_bounds(const RTCBoundsFunctionArguments* args) {
 // Up to this many rays reach a callback together.
 constexpr unsigned kMaxCallbackRays = 16;
 
+// ray_profile and ray_profile_float as types, so that packet_profiles inlines them (through a function pointer it
+// would call them ray by ray).
+struct InDouble {
+    RayProfile operator()(const Particle& p, float ox, float oy, float oz, float dx, float dy, float dz) const {
+        return ray_profile(p, ox, oy, oz, dx, dy, dz);
+    }
+};
+struct InFloat {
+    RayProfileFloat operator()(const Particle& p, float ox, float oy, float oz, float dx, float dy, float dz) const {
+        return ray_profile_float(p, ox, oy, oz, dx, dy, dz);
+    }
+};
+
 // A Gaussian's profile along each ray of a packet, handed to store(i, profile) for ray i in one loop that
 // vectorises across the rays (compiled for x86-64-v3 and baseline by the callbacks' SPLATRAY_SIMD_CLONES; 6-9 % of
-// a seal render). Returns the number of rays, at most kMaxCallbackRays.
+// a seal render). `profile` is InDouble or InFloat. Returns the number of rays, at most kMaxCallbackRays.
 //
 // Embree lays a packet out field by field, `width` rays each (org_x, org_y, org_z, tnear, dir_x, ...). Read through
 // size_t offsets, each field's rays are contiguous to the compiler (RTCRayN_org_x's unsigned index arithmetic might
 // wrap, which turns each load into an insert, ray by ray: 7 % of a seal render), and for a full packet the loop's
 // length is a constant.
-template <typename Store>
-inline unsigned packet_profiles(const Particle& p, const RTCRayN* rays, unsigned width, Store store) {
+template <typename Profile, typename Store>
+SPLATRAY_INLINE unsigned packet_profiles(const Particle& p, const RTCRayN* rays, unsigned width, Profile profile,
+                                         Store store) {
     const float* fields = reinterpret_cast<const float*>(rays);
     const auto each_ray = [&](size_t stride, size_t count) {
         for (size_t i = 0; i < count; ++i)
-            store(i, ray_profile(p, fields[i], fields[stride + i], fields[2 * stride + i], fields[4 * stride + i],
-                                 fields[5 * stride + i], fields[6 * stride + i]));
+            store(i, profile(p, fields[i], fields[stride + i], fields[2 * stride + i], fields[4 * stride + i],
+                             fields[5 * stride + i], fields[6 * stride + i]));
     };
     const unsigned count = std::min(width, kMaxCallbackRays);
     if (width == unsigned(kPacketSize))
@@ -162,6 +173,22 @@ inline unsigned packet_profiles(const Particle& p, const RTCRayN* rays, unsigned
         each_ray(width, count);
     return count;
 }
+
+// Each ray's peak, profile width and log alpha at the peak (log(opacity * response) there): in float where that
+// resolves the Gaussian (Particle::float_profile).
+struct PacketPeaks {
+    float peaks[kMaxCallbackRays], dds[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
+
+    SPLATRAY_INLINE unsigned evaluate(const Particle& p, const RTCRayN* rays, unsigned width) {
+        const auto store = [&](size_t i, const auto& profile) {
+            peaks[i] = float(profile.peak);
+            dds[i] = float(profile.dd);
+            log_alphas[i] = p.log_opacity - float(0.5f * profile.d2);
+        };
+        return p.float_profile ? packet_profiles(p, rays, width, InFloat(), store)
+                               : packet_profiles(p, rays, width, InDouble(), store);
+    }
+};
 
 // Moves ray i's far end in to `pulled_in` if that is nearer (the collector's answer).
 inline void pull_in(const RTCIntersectFunctionNArguments* args, unsigned i, float pulled_in) {
@@ -181,7 +208,8 @@ SPLATRAY_SIMD_CLONES void cloud_overlap(const RTCIntersectFunctionNArguments* ar
                                         const CloudGeometry& geometry, const Particle& p) {
     RTCRayN* rays = RTCRayHitN_RayN(args->rayhit, args->N);
     RayProfile profiles[kMaxCallbackRays];
-    const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) { profiles[i] = profile; });
+    const unsigned n = packet_profiles(p, rays, args->N, InDouble(),
+                                       [&](size_t i, const RayProfile& profile) { profiles[i] = profile; });
     const double radius2 = bound_radius_squared(p.opacity, geometry.alpha_min, geometry.bound_scale);
     for (unsigned i = 0; i < n; ++i) {
         // The bound is [peak - h, peak + h], h² = slack / dd: it crosses (tnear, tfar) where the peak's distance
@@ -216,12 +244,9 @@ SPLATRAY_SIMD_CLONES void cloud_intersect(const RTCIntersectFunctionNArguments* 
         return;
     }
     if (context->query == GaussianQuery::overlap) return cloud_overlap(args, context, *geometry, p);
-    float peaks[kMaxCallbackRays], dds[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
-    const unsigned n = packet_profiles(p, rays, args->N, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = float(profile.peak);
-        dds[i] = float(profile.dd);
-        log_alphas[i] = peak_log_alpha(p, profile.d2);
-    });
+    PacketPeaks packet;
+    const unsigned n = packet.evaluate(p, rays, args->N);
+    const float *peaks = packet.peaks, *dds = packet.dds, *log_alphas = packet.log_alphas;
     const GaussianResponse& response = *context->response;
     // The rays whose peak may count, found without a branch per ray (a quarter of them pass, unpredictably). This
     // loop stays as lean as it is: a test it gains costs every lane of every callback, where the candidates' loop
@@ -258,12 +283,9 @@ SPLATRAY_SIMD_CLONES void cloud_occluded(const RTCOccludedFunctionNArguments* ar
             if (args->valid[i]) RTCRayN_tfar(ray, n, i) = -std::numeric_limits<float>::infinity();
         return;
     }
-    float peaks[kMaxCallbackRays], dds[kMaxCallbackRays], log_alphas[kMaxCallbackRays];
-    const unsigned count = packet_profiles(p, ray, n, [&](size_t i, const RayProfile& profile) {
-        peaks[i] = float(profile.peak);
-        dds[i] = float(profile.dd);
-        log_alphas[i] = peak_log_alpha(p, profile.d2);
-    });
+    PacketPeaks packet;
+    const unsigned count = packet.evaluate(p, ray, n);
+    const float *peaks = packet.peaks, *dds = packet.dds, *log_alphas = packet.log_alphas;
     for (unsigned i = 0; i < count; ++i) {
         if (!args->valid[i]) continue;
         float t = peaks[i];

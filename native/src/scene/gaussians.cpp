@@ -90,6 +90,7 @@ GaussianSet::GaussianSet(size_t n, const float* means, const float* scales, cons
         p.opacity = opacities[i];
         p.log_opacity = std::log(p.opacity);
         p.log_density = log_peak_density(p.opacity, s);
+        p.float_profile = std::max({s.x, s.y, s.z}) <= kFloatProfileAspect * std::min({s.x, s.y, s.z});
         Vec3 extent;
         for (int row = 0; row < 3; ++row) {
             for (int col = 0; col < 3; ++col) p.whitening.m[row][col] = r.m[col][row] / s[row];

@@ -19,6 +19,7 @@ struct alignas(64) Particle {
     float opacity;
     float log_opacity;    // lets a ray reject the particle before computing exp()
     float log_density;    // the volume method's log peak density at density_scale 1 (log_peak_density)
+    bool float_profile;   // whether ray_profile_float resolves it: its scales within kFloatProfileAspect
 };
 
 // The volume method's peak density (per unit of object-space length, at density_scale 1) of a Gaussian with
@@ -57,6 +58,41 @@ inline RayProfile ray_profile(const Particle& p, float ox, float oy, float oz, f
     const double peak = -(o[0] * d[0] + o[1] * d[1] + o[2] * d[2]) / dd;
     const double c[3] = {o[0] + d[0] * peak, o[1] + d[1] * peak, o[2] + d[2] * peak};
     return {peak, c[0] * c[0] + c[1] * c[1] + c[2] * c[2], dd};
+}
+
+// The same in float, eight rays to an AVX2 register where ray_profile fills four: the particle methods' hot loop,
+// for the Gaussians whose largest scale is at most kFloatProfileAspect times their smallest (85% of the seal's;
+// the others keep ray_profile). The ray is first moved, in double, to its closest approach to the mean, so that
+// what float whitens is the offset from the mean, within the bound's reach (about 6 of the largest scale), not
+// the distance to the camera, whose rounding would swamp a thin Gaussian's width. The rounding of that offset
+// (a relative 6e-8) is then amplified by at most 6 aspect whitened, and o + t d cancels to within a few such
+// roundings: under 1e-4 in sqrt(d2) at the aspect's limit, a few 1e-5 in alpha
+// (docs/bench_hot_path.md compares the images).
+constexpr float kFloatProfileAspect = 64;
+
+struct RayProfileFloat {
+    float peak, d2, dd;
+};
+
+inline RayProfileFloat ray_profile_float(const Particle& p, float ox, float oy, float oz, float dx, float dy,
+                                         float dz) {
+    // Where along the ray to move its origin need not be exact (an error moves it along the ray, which changes
+    // nothing the profile measures), but the move itself must be, in double.
+    const float approach = -((ox - p.mean.x) * dx + (oy - p.mean.y) * dy + (oz - p.mean.z) * dz) /
+                           (dx * dx + dy * dy + dz * dz);
+    const float offset[3] = {float(double(ox) - p.mean.x + double(dx) * approach),
+                             float(double(oy) - p.mean.y + double(dy) * approach),
+                             float(double(oz) - p.mean.z + double(dz) * approach)};
+    const Mat3& w = p.whitening;
+    float o[3], d[3];
+    for (int r = 0; r < 3; ++r) {
+        o[r] = w.m[r][0] * offset[0] + w.m[r][1] * offset[1] + w.m[r][2] * offset[2];
+        d[r] = w.m[r][0] * dx + w.m[r][1] * dy + w.m[r][2] * dz;
+    }
+    const float dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+    const float peak = -(o[0] * d[0] + o[1] * d[1] + o[2] * d[2]) / dd;
+    const float c[3] = {o[0] + d[0] * peak, o[1] + d[1] * peak, o[2] + d[2] * peak};
+    return {approach + peak, c[0] * c[0] + c[1] * c[1] + c[2] * c[2], dd};
 }
 
 // Beyond this many standard deviations of its profile along a ray, a Gaussian lies wholly ahead of the ray's
