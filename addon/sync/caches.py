@@ -18,6 +18,7 @@ and on file load, and as a safety net whenever the counts or the attribute layou
 
 from __future__ import annotations
 
+import atexit
 import warnings
 import zlib
 from dataclasses import dataclass
@@ -250,9 +251,14 @@ _HANDLERS = (("depsgraph_update_post", _on_depsgraph_update), ("load_post", _on_
 def register() -> None:
     for name, handler in _HANDLERS:
         getattr(bpy.app.handlers, name).append(handler)
+    # bpy.app.handlers outlive Python's teardown (the bpy module never releases them), and through these handlers'
+    # globals the caches would too, with the engine's Gaussian sets in them: nanobind would report those as
+    # leaked at exit. So the handlers are removed at exit, as on unregister.
+    atexit.register(unregister)
 
 
 def unregister() -> None:
+    atexit.unregister(unregister)
     for name, handler in _HANDLERS:
         handlers = getattr(bpy.app.handlers, name)
         if handler in handlers:

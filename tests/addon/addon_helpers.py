@@ -97,3 +97,19 @@ def render_layers(bpy, scene, path) -> dict:
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
     return read_exr_layers(path)
+
+
+def engine_render(addon, scene, **overrides):
+    """splatray.render of `scene` as the add-on syncs it (the evaluated depsgraph of its current frame, its camera
+    and frame window, its render options with their seed), `overrides` applied to the options: what F12 renders
+    before denoising."""
+    import bpy
+
+    import splatray as sr
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    synced = addon.sync.SceneSync().sync(depsgraph)
+    camera = addon.sync.sync_camera(scene.camera.evaluated_get(depsgraph), scene.render,
+                                    addon.sync.frame_window(scene.render))
+    options = scene.splatray.engine_settings(film_transparent=scene.render.film_transparent)
+    options.update(overrides)
+    return sr.render(synced.scene, camera, **options)

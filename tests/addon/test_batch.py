@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from addon_helpers import PROJECT, SPLATS, read_exr_layers
+from addon_helpers import PROJECT, SPLATS, engine_render, read_exr_layers
 
 LAUNCHER = PROJECT / "native" / "splatray" / "blender.py"
 
@@ -49,9 +49,15 @@ def test_batch_render_of_a_blend_file(bpy_scene, addon, tmp_path):
                                           "--format", "EXR"), capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    # Nothing of the engine outlives the interpreter (nanobind lists what does at exit, as "leaked").
+    assert "leaked" not in run.stderr, run.stderr[-3000:]
     frames = [read_exr_layers(tmp_path / "out" / f"scene_{f:04d}.exr")["Combined"] for f in (1, 2)]
     assert frames[0].shape == (24, 32, 4) and frames[0][..., 3].max() > 0.5
     assert np.abs(frames[0] - frames[1]).max() > 0.05  # the animation was evaluated per frame
+    for frame, written in zip((1, 2), frames):  # each file is the engine's image of its frame
+        bpy_scene.frame_set(frame)
+        expected = engine_render(addon, bpy_scene).rgba
+        np.testing.assert_allclose(written, expected, rtol=0, atol=1e-6, err_msg=f"frame {frame}")
 
 
 def test_launcher_without_bpy_says_so(tmp_path):
