@@ -83,14 +83,26 @@ def test_cancel_keeps_the_checkpoint_and_leaves_no_ply(optimize, bpy_scene, tmp_
     assert not (out / "point_cloud.ply").exists() and not list(out.glob(".*.tmp"))
     assert len(bpy.data.objects) == objects  # nothing imported
     with np.load(out / "checkpoint.npz") as archive:
-        iteration = json.loads(archive["meta"].tobytes())["iteration"]
+        meta = json.loads(archive["meta"].tobytes())
+    iteration = meta["iteration"]
     assert iteration >= 3
+    shutil.copy(out / "checkpoint.npz", tmp_path / "stopped.npz")
     # The checkpoint is a working one: resuming continues from it to a new total (wait=True blocks, for scripts).
     assert bpy.ops.splatray.optimize(data=str(HOTDOG), out=str(out), iterations=iteration + 4, resume=True,
                                      wait=True, **QUICK) == {"FINISHED"}
     job = optimize.current_job()
     assert job.state == "FINISHED" and job.iteration == iteration + 4
     assert len(bpy.data.objects) == objects + 1
+    # What the trainer gives continued from that checkpoint to the same total, bit for bit (a fresh start of 4 + k
+    # iterations would not be).
+    from splatray.datasets import load_dataset
+    from splatray.train.trainer import Trainer
+    continued = Trainer.resume(tmp_path / "stopped.npz", load_dataset(HOTDOG, tuple(meta["config"]["background"])).train)
+    continued.config.iterations = iteration + 4
+    continued.run()
+    with np.load(out / "checkpoint.npz") as archive:
+        for name, value in continued.parameters.arrays().items():
+            np.testing.assert_array_equal(archive[f"param_{name}"], value, err_msg=name)
 
 
 def test_bad_dataset_path_reports_an_error(optimize, tmp_path):

@@ -79,7 +79,7 @@ def test_missing_transforms_file(tmp_path):
         load_nerf_synthetic(tmp_path)
 
 
-def test_train_command_writes_outputs_and_resumes(data_dir, tmp_path, capsys):
+def test_train_command_writes_outputs(data_dir, tmp_path, capsys):
     out = tmp_path / "run"
     common = [str(data_dir / "hotdog_dummy"), "--out", str(out), "--patch", "24", "--quiet"]
     assert main(["train", *common, "--iterations", "6", "--checkpoint-every", "3"]) == 0
@@ -88,8 +88,66 @@ def test_train_command_writes_outputs_and_resumes(data_dir, tmp_path, capsys):
     scores = json.loads((out / "eval.json").read_text())
     assert set(scores) >= {"psnr", "ssim", "gaussians", "train_seconds"} and scores["iterations"] == 6
     assert len(sr.load(out / "point_cloud.ply")) == scores["gaussians"]
-    assert main(["train", *common, "--iterations", "8", "--resume"]) == 0
-    assert json.loads((out / "eval.json").read_text())["iterations"] == 8
+
+
+def _final_state(out) -> tuple[dict, dict]:
+    """The arrays (parameters, Adam's moments, densification statistics) and the metadata, training time left
+    out, of the checkpoint that a run leaves in `out`."""
+    with np.load(out / "checkpoint.npz") as archive:
+        arrays = {name: archive[name] for name in archive.files if name != "meta"}
+        meta = json.loads(archive["meta"].tobytes())
+    meta.pop("seconds")
+    return arrays, meta
+
+
+def _events(text: str) -> list[dict]:
+    return [json.loads(line) for line in text.splitlines() if line.startswith("{")]
+
+
+def test_train_command_resume_continues_the_stopped_run(data_dir, tmp_path, monkeypatch, capsys):
+    """SIGTERM at iteration 4 of 10 stops the run with its checkpoint (exit 130); --resume runs the other 6 from
+    it and ends bit-exactly where the uninterrupted run ends; a fresh start of the resuming command does not."""
+    import os
+    import signal
+
+    from splatray.train.trainer import Trainer
+
+    def train(out, *extra):
+        return main(["train", str(data_dir / "hotdog_dummy"), "--out", str(out), "--patch", "24", "--iterations",
+                     "10", "--progress", "json", *extra])
+
+    assert train(tmp_path / "uninterrupted") == 0
+    expected_arrays, expected_meta = _final_state(tmp_path / "uninterrupted")
+    assert expected_meta["iteration"] == 10
+
+    step = Trainer.step
+
+    def step_then_terminate_at_4(self):
+        result = step(self)
+        if self.iteration == 4:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return result
+    monkeypatch.setattr(Trainer, "step", step_then_terminate_at_4)
+    out = tmp_path / "stopped"
+    capsys.readouterr()
+    assert train(out) == 130
+    assert _events(capsys.readouterr().out)[-1] == {"event": "cancelled", "iteration": 4,
+                                                    "checkpoint": str(out / "checkpoint.npz")}
+    monkeypatch.setattr(Trainer, "step", step)
+
+    # The resumed run keeps the checkpoint's settings: the seed given here would change a fresh start.
+    assert train(out, "--resume", "--seed", "1") == 0
+    started = [e for e in _events(capsys.readouterr().out) if e["event"] == "start"]
+    assert started[0]["iteration"] == 4
+    arrays, meta = _final_state(out)
+    assert meta == expected_meta and arrays.keys() == expected_arrays.keys()
+    for name, value in expected_arrays.items():
+        np.testing.assert_array_equal(arrays[name], value, err_msg=name)
+    assert json.loads((out / "eval.json").read_text())["iterations"] == 10
+
+    assert train(tmp_path / "fresh", "--seed", "1") == 0
+    fresh, _ = _final_state(tmp_path / "fresh")
+    assert not np.array_equal(fresh["param_means"], expected_arrays["param_means"])
 
 
 def test_train_command_reports_a_bad_dataset(tmp_path, capsys):
