@@ -56,10 +56,19 @@ def test_progressive_render_ends_at_full_resolution(addon):
 
 
 def test_progressive_render_stops_when_asked(addon):
+    """Stopped once its first level is drawn, the job ends before the full resolution, with that level's image."""
     cloud = sr.load(SPLATS / "seal.splat")
     scene = Scene()
     scene.add_cloud(cloud)
-    job = addon.viewport.ProgressiveRender(scene, sr.Camera.framing(cloud.means, 1024, 1024), {"spp": 4})
+    camera = sr.Camera.framing(cloud.means, 1024, 1024)
+    job = addon.viewport.ProgressiveRender(scene, camera, {"spp": 4})
+    deadline = time.time() + 60
+    while job.latest is None and not job.done and time.time() < deadline:
+        time.sleep(0.001)
     job.stop()
     assert job.done and job.error is None
-    assert job.latest is None or job.latest[1] > 1  # cancelled before the full-resolution level
+    assert job.latest is not None, "no level was finished"
+    rgba, level = job.latest
+    assert level > 1  # stopped before the full-resolution level
+    expected = sr.render(scene, camera.with_resolution(1024 // level, 1024 // level), spp=4).rgba[::-1]
+    np.testing.assert_allclose(rgba, expected, atol=1e-6)
