@@ -17,9 +17,10 @@ from splatray.train.trainer import TrainConfig, Trainer, TrainingDiverged
 SIZE = 32
 
 
-def synthetic_views(count: int = 12, method: str = "kbuffer") -> list[View]:
+def synthetic_views(count: int = 12, method: str = "kbuffer", between: bool = False) -> list[View]:
     """Views around 24 known Gaussians, rendered by the engine's `method` over black: their composite itself, as
-    a photo holds what a 3DGS model is trained to show (color_space linear: no decode)."""
+    a photo holds what a 3DGS model is trained to show (color_space linear: no decode). between: views for
+    scoring, each halfway in azimuth between two of the others (one seen from above, the other from below)."""
     rng = np.random.default_rng(1)
     n = 24
     truth = sr.GaussianCloud.from_colors(rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.08, 0.2, (n, 3)),
@@ -29,7 +30,7 @@ def synthetic_views(count: int = 12, method: str = "kbuffer") -> list[View]:
     scene.add_cloud(truth, color_space="linear")
     views = []
     for i in range(count):
-        angle = 2 * np.pi * i / count
+        angle = 2 * np.pi * (i + 0.5 * between) / count
         camera = sr.Camera.look_at((3 * np.cos(angle), 3 * np.sin(angle), 0.8 * (-1) ** i), (0, 0, 0), (0, 0, 1),
                                    40, SIZE, SIZE)
         image = sr.render(scene, camera, method=method).rgba[..., :3]
@@ -49,10 +50,16 @@ def views():
     return synthetic_views()
 
 
-def test_recovers_a_known_scene_from_its_views(views):
+@pytest.fixture(scope="module")
+def held_out_views():
+    return synthetic_views(between=True)
+
+
+def test_recovers_a_known_scene_from_its_views(views, held_out_views):
+    """Scored on views it never saw (measured: 37.5 dB there, 38.5 on its own views; 23.9 after 400 iterations)."""
     trainer = Trainer(views, synthetic_config())
     trainer.run()
-    scores = trainer.evaluate(views)
+    scores = trainer.evaluate(held_out_views)
     assert scores["psnr"] >= 35.0, scores
     assert len(trainer.parameters) <= 1000
 

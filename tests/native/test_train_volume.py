@@ -160,11 +160,11 @@ def test_volume_step_refines_over_the_schedule(volume_trained):
 
 
 def test_volume_training_recovers_a_known_scene(volume_trained):
-    """Measured: 35.9 dB from 12.7 (32.4 at kbuffer's rate for the colours' band 0, 2.5e-3; earlier, at 3DGS's
-    log-scale rate and the clamp at 0.99, with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to
-    27.8 dB)."""
-    trainer, views = volume_trained
-    scores = trainer.evaluate(views)
+    """Scored on views it never saw: measured 34.0 dB there (34.7 on its own views). Earlier, on its own views:
+    35.9 dB from 12.7 (32.4 at kbuffer's rate for the colours' band 0, 2.5e-3; at 3DGS's log-scale rate and the
+    clamp at 0.99, with the means', log-scales' or opacity logits' gradients zeroed, 24.6 to 27.8 dB)."""
+    trainer, _views = volume_trained
+    scores = trainer.evaluate(synthetic_views(method="volume", between=True))
     assert scores["psnr"] >= 33.0, scores
     assert len(trainer.parameters) <= 1000
     # The density cannot grow past opacity 0.9999, and the optimiser keeps every opacity under it, where the
