@@ -99,17 +99,22 @@ def render_layers(bpy, scene, path) -> dict:
     return read_exr_layers(path)
 
 
-def engine_render(addon, scene, **overrides):
-    """splatray.render of `scene` as the add-on syncs it (the evaluated depsgraph of its current frame, its camera
-    and frame window, its render options with their seed), `overrides` applied to the options: what F12 renders
-    before denoising."""
+def synced(addon, scene):
+    """(the add-on's SceneSync result, splatray.Camera) of `scene` as F12 syncs them: the evaluated depsgraph of
+    its current frame, its camera and frame window."""
     import bpy
-
-    import splatray as sr
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    synced = addon.sync.SceneSync().sync(depsgraph)
+    result = addon.sync.SceneSync().sync(depsgraph)
     camera = addon.sync.sync_camera(scene.camera.evaluated_get(depsgraph), scene.render,
                                     addon.sync.frame_window(scene.render))
+    return result, camera
+
+
+def engine_render(addon, scene, **overrides):
+    """splatray.render of `scene` as the add-on syncs it, with its render options (their seed included) and
+    `overrides` applied to them: what F12 renders before denoising."""
+    import splatray as sr
+    result, camera = synced(addon, scene)
     options = scene.splatray.engine_settings(film_transparent=scene.render.film_transparent)
     options.update(overrides)
-    return sr.render(synced.scene, camera, **options)
+    return sr.render(result.scene, camera, **options)
