@@ -87,11 +87,29 @@ def profile_share_beyond(z: np.ndarray) -> np.ndarray:
     return share
 
 
-def clipped_pixel_rays(camera):
-    """(H, W), origins and unit directions (H*W, 3) in float64, and each ray's clip interval.
+def thin_lens_rays(camera, pixel_offset, lens_point) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and unit directions (H,W,3) in float64 of a thin-lens camera's rays through each pixel at
+    `pixel_offset` ([0,1)^2 within the pixel) from one point of the lens, picked by `lens_point` ((u, v) in
+    [0,1)^2, uniform by area: radius aperture_radius·sqrt(u), angle 2πv, in the plane across the view axis).
+
+    A thin lens focuses on a plane: every ray from the lens through a pixel meets the pinhole ray of that pixel
+    on the plane across the view axis at focus_distance in front of the camera."""
+    eye_origins, pinhole = camera.pixel_rays(pixel_offset)
+    rot = np.asarray(camera.matrix, np.float64)[:3, :3]
+    right, up, backward = (rot[:, i] / np.linalg.norm(rot[:, i]) for i in range(3))
+    focus = eye_origins + pinhole * (camera.focus_distance / (pinhole @ -backward))[..., None]
+    radius, angle = camera.aperture_radius * math.sqrt(lens_point[0]), 2 * math.pi * lens_point[1]
+    origins = eye_origins + radius * (math.cos(angle) * right + math.sin(angle) * up)
+    dirs = focus - origins
+    return origins, dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+
+
+def clipped_pixel_rays(camera, rays=None):
+    """(H, W), origins and unit directions (H*W, 3) in float64, and each ray's clip interval: of the camera's
+    pixel rays, or of `rays` ((H,W,3) origins and directions) taken from its position.
 
     Clip planes lie across the view axis, as in Blender: a ray at angle θ to it is clipped at clip / cos θ."""
-    origins, dirs = camera.pixel_rays()
+    origins, dirs = camera.pixel_rays() if rays is None else rays
     shape = origins.shape[:2]
     origins = origins.reshape(-1, 3).astype(np.float64)
     dirs = dirs.reshape(-1, 3).astype(np.float64)
@@ -116,14 +134,16 @@ def scene_linear(rgba: np.ndarray, color_space: str) -> np.ndarray:
 
 def render_reference(cloud, camera, *, alpha_min: float = 1 / 255, alpha_max: float = 0.99,
                      transmittance_min: float = 1e-4, sh_view: str = "ray", pairs_per_chunk: int = PAIRS_PER_CHUNK,
-                     order: str = "sorted", max_hits: int | None = None, color_space: str = "srgb") -> ReferenceImage:
+                     order: str = "sorted", max_hits: int | None = None, color_space: str = "srgb",
+                     rays=None) -> ReferenceImage:
     """Render `cloud` (a GaussianCloud) seen by `camera` (a Camera) exactly as the rendering model defines, its
-    colours in `color_space` (color_space="linear" gives the composite itself)."""
+    colours in `color_space` (color_space="linear" gives the composite itself); `rays` ((H,W,3) origins and
+    unit directions, such as thin_lens_rays') replace the camera's pixel rays."""
     if sh_view not in ("ray", "center"):
         raise ValueError(f"sh_view '{sh_view}' is not 'ray' or 'center'")
     if order not in ("sorted", "index", "reversed"):
         raise ValueError(f"order '{order}'")
-    (h, w), origins, dirs, t_near, t_far = clipped_pixel_rays(camera)
+    (h, w), origins, dirs, t_near, t_far = clipped_pixel_rays(camera, rays)
 
     n = len(cloud)
     rgba = np.zeros((len(origins), 4))

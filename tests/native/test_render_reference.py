@@ -1,4 +1,5 @@
-"""The engine's `exact` and `kbuffer` methods against the independent float64 reference (reference.py).
+"""The engine's `exact` and `kbuffer` methods against the independent float64 reference (reference.py), depth of
+field included (the reference's thin-lens rays).
 
 The first tests check the reference itself on cases with a known answer; the rest compare the engine with it
 on small random scenes that are dense enough (about 40 composited Gaussians per ray, more than 100 on some) that
@@ -18,7 +19,7 @@ import splatray as sr
 from splatray.cloud import morton_order
 from splatray.metrics import psnr
 
-from reference import SH_C0, render_reference, sh_basis, sh_color
+from reference import SH_C0, render_reference, sh_basis, sh_color, thin_lens_rays
 
 EXACT_DB = 60.0
 KBUFFER_DB = 50.0
@@ -304,3 +305,61 @@ def test_equal_peaks_are_ordered_by_index(method, k, min_db):
     assert ref.hits.max() > 3 * k  # several k-buffer passes across a run of ties
     img = sr.render(cloud, cam, method=method, k=k)
     check_against_reference(img, ref, min_db, f"{method} k={k} ties")
+
+
+# ------------------------------------------------------------------------------------------ depth of field
+
+# The engine's 1024 samples per pixel against the reference's 512 lens and pixel positions: measured 53.2 dB
+# (the reference against itself at another scrambling: 54.3); a lens 10% larger or smaller 47.2, the focus 10% off
+# 40.9, a pinhole 28.6.
+DOF_DB = 50.0
+DOF_SAMPLES = 512
+
+
+def dof_scene():
+    """40 small Gaussians spread in depth from 3 to 12 m before a camera at the origin (looking down -Z), which
+    focuses at 5 m: points off that plane are drawn as discs of a few pixels."""
+    rng = np.random.default_rng(4)
+    n, width, height, fov_x_deg = 40, 24, 16, 36.0
+    depth = rng.uniform(3, 12, n)
+    half_x = math.tan(math.radians(fov_x_deg / 2))
+    means = np.stack([rng.uniform(-1, 1, n) * half_x * depth,
+                      rng.uniform(-1, 1, n) * half_x * height / width * depth, -depth], 1)
+    cloud = sr.GaussianCloud.from_colors(means, np.full((n, 3), 0.0075) * depth[:, None],
+                                         np.tile([1.0, 0, 0, 0], (n, 1)), rng.uniform(0.6, 0.95, n),
+                                         rng.uniform(0.2, 1.0, (n, 3)))
+
+    def lens(**options):
+        return sr.Camera(np.eye(4), width, height, fov_x_deg=fov_x_deg, **options)
+    return cloud, lens
+
+
+def thin_lens_reference(cloud, camera, samples: int = DOF_SAMPLES) -> np.ndarray:
+    """The reference's pixel: the mean over `samples` positions in the pixel and on the lens (a scrambled Sobol
+    set in 4D, fixed) of its thin-lens rays' composites."""
+    from scipy.stats import qmc
+    points = qmc.Sobol(4, scramble=True, seed=0).random(samples)
+    rays = [thin_lens_rays(camera, point[:2], point[2:]) for point in points]
+    origins, directions = (np.concatenate([r[i] for r in rays]) for i in (0, 1))
+    image = render_reference(cloud, camera, rays=(origins, directions))
+    return image.rgba.reshape(samples, camera.height, camera.width, 4).mean(0)
+
+
+def test_thin_lens_rays_from_the_lens_centre_are_the_pinhole_rays():
+    _, lens = dof_scene()
+    camera = lens(aperture_radius=0.4, focus_distance=5.0)
+    for offset in [(0.5, 0.5), (0.1, 0.8)]:
+        for got, expected in zip(thin_lens_rays(camera, offset, (0.0, 0.3)), camera.pixel_rays(offset)):
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
+
+
+def test_depth_of_field_matches_thin_lens_reference():
+    cloud, lens = dof_scene()
+    camera = lens(aperture_radius=0.4, focus_distance=5.0)
+    reference = thin_lens_reference(cloud, camera)
+    db = psnr(sr.render(cloud, camera, spp=1024).rgba, reference)
+    assert db >= DOF_DB, f"{db:.2f} dB"
+    # Teeth: a lens 10% larger, a focus 10% farther, or no lens at all would fail.
+    for wrong in (lens(aperture_radius=0.44, focus_distance=5.0), lens(aperture_radius=0.4, focus_distance=5.5),
+                  lens()):
+        assert psnr(sr.render(cloud, wrong, spp=1024).rgba, reference) < DOF_DB
