@@ -1,4 +1,4 @@
-"""`kbuffer` at its default settings against `exact` on real trained scenes (../shared/data/splats).
+"""`kbuffer` at its default settings against `exact` on real trained scenes (tests/data/splats).
 
 The cameras frame each object from its own bounds (so they do not depend on where a file puts it): a view
 direction chosen per object, the distance at which the central 98% of the means fill the frame. 3DGS data is
