@@ -18,7 +18,8 @@ CONVERGED_SPP = 256
 
 
 def lit_box_scene(bpy, scene) -> None:
-    """A box on a floor under an area light, seen from above: everything the camera sees is path-traced."""
+    """A box on a floor under an area light, seen from above: the floor and the box, four fifths of the frame, are
+    path-traced (noisy at 4 samples)."""
     from mathutils import Vector
     bpy.ops.mesh.primitive_plane_add(size=4.0)
     bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.0, 0.0, 0.3))
