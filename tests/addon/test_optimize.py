@@ -97,7 +97,8 @@ def test_cancel_keeps_the_checkpoint_and_leaves_no_ply(optimize, bpy_scene, tmp_
     # iterations would not be).
     from splatray.datasets import load_dataset
     from splatray.train.trainer import Trainer
-    continued = Trainer.resume(tmp_path / "stopped.npz", load_dataset(HOTDOG, tuple(meta["config"]["background"])).train)
+    views = load_dataset(HOTDOG, tuple(meta["config"]["background"])).train
+    continued = Trainer.resume(tmp_path / "stopped.npz", views)
     continued.config.iterations = iteration + 4
     continued.run()
     with np.load(out / "checkpoint.npz") as archive:
