@@ -6,18 +6,14 @@ environment image, in the engine itself), convert to Blender's conventions (rows
 the view axis, 1e10 where empty) and deliver every pass with foreach_set. Errors go through
 self.report({'ERROR'}, ...): an exception alone would save a blank frame.
 
-Passes (all linear, premultiplied where they are colours):
-  Combined        RGBA
-  Depth           Blender's Z
-  Normal          world-space shading normal of the first surface, averaged over the pixel's samples (0: none)
-  Alpha           the coverage of Gaussians and surfaces (with an opaque film, from the two masks)
-  Gaussian Mask   the Gaussians' alpha in front of the first surface
-  Mesh Mask       the surface coverage: the fraction of camera rays that reach a surface
+Passes: PASSES (all linear, premultiplied where they are colours); each row makes its view-layer toggle, its line in
+the Passes panel and its delivery.
 """
 
 from __future__ import annotations
 
 import traceback
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,20 +22,53 @@ import bpy
 from . import sync
 
 EMPTY_DEPTH = 1e10  # Blender's depth of pixels that see nothing
+
+
+class Pass(NamedTuple):
+    """One render pass: Blender's name and layout of it, the engine output it is made from, and its toggle."""
+
+    name: str
+    output: str          # the engine output (splatray.render.OUTPUTS); render_passes converts a few
+    channels: int
+    channel_ids: str
+    kind: str            # Blender's pass type
+    toggle: str          # the view layer's property that asks for it
+    description: str
+    ours: bool = True    # the toggle is ours (ViewLayer.splatray), else Blender's own (ViewLayer)
+    heading: str = "Include"  # the Passes panel's column
+
+
+PASSES = (
+    Pass("Combined", "rgba", 4, "RGBA", "COLOR", "use_pass_combined", "RGBA (always delivered)", ours=False),
+    Pass("Depth", "depth", 1, "Z", "VALUE", "use_pass_z", "Blender's Z: the distance along the view axis, 1e10 "
+         "where empty", ours=False),
+    Pass("Normal", "normal", 3, "XYZ", "VECTOR", "use_pass_normal", "world-space shading normal of the first "
+         "surface, averaged over the pixel's samples (0: none)", ours=False),
+    Pass("Alpha", "rgba", 1, "A", "VALUE", "use_pass_alpha", "A pass with the coverage of the Gaussians and the "
+         "surfaces (the Combined's alpha with Transparent Film; with an opaque film, from the two masks)"),
+    Pass("Gaussian Mask", "gaussian_alpha", 1, "A", "VALUE", "use_pass_gaussian_mask", "The alpha of the Gaussians "
+         "in front of the first surface (what the Gaussians cover of the pixel, seen directly)", heading="Masks"),
+    Pass("Mesh Mask", "surface_coverage", 1, "A", "VALUE", "use_pass_mesh_mask", "The surface coverage: how much "
+         "of the pixel's camera rays reach a surface, whatever Gaussians are in front of it", heading="Masks"),
+)
+PASS_OUTPUTS = {p.name: p.output for p in PASSES}
+RESULT_PASSES = ("Combined", "Depth")  # a result's layer holds these already; the others are added to it
 PASS_ALPHA = "Alpha"
-PASS_NORMAL = "Normal"
-PASS_GAUSSIAN_MASK = "Gaussian Mask"
-PASS_MESH_MASK = "Mesh Mask"
-# Each Blender pass and the engine output it is made from (splatray.render.OUTPUTS): a render computes only the
-# outputs of the passes asked for.
-PASS_OUTPUTS = {"Combined": "rgba", "Depth": "depth", PASS_NORMAL: "normal", PASS_ALPHA: "rgba",
-                PASS_GAUSSIAN_MASK: "gaussian_alpha", PASS_MESH_MASK: "surface_coverage"}
-MASK_PASSES = (PASS_GAUSSIAN_MASK, PASS_MESH_MASK)
+MASK_PASSES = ("Gaussian Mask", "Mesh Mask")
+
+
+def toggle_owner(view_layer, render_pass: Pass):
+    return view_layer.splatray if render_pass.ours else view_layer
+
+
+def asked_passes(view_layer) -> list[Pass]:
+    """The passes `view_layer` asks for: Combined always (Blender's result is made of it), the others by toggle."""
+    return [p for p in PASSES if p.name == "Combined" or getattr(toggle_owner(view_layer, p), p.toggle)]
 
 
 def pass_outputs(view_layer, film_transparent: bool = True) -> tuple[str, ...]:
     """The engine outputs that the passes of `view_layer` are made from."""
-    names = ["Combined"] + (["Depth"] if view_layer.use_pass_z else []) + [p[0] for p in extra_passes(view_layer)]
+    names = [p.name for p in asked_passes(view_layer)]
     if PASS_ALPHA in names and not film_transparent:
         names += MASK_PASSES  # the coverage under an opaque film comes from the masks (render_passes)
     return tuple(dict.fromkeys(PASS_OUTPUTS[name] for name in names))
@@ -47,17 +76,8 @@ def pass_outputs(view_layer, film_transparent: bool = True) -> tuple[str, ...]:
 
 def extra_passes(view_layer) -> list[tuple[str, int, str, str]]:
     """(name, channels, channel ids, type) of the passes beyond Combined and Depth that `view_layer` asks for."""
-    passes = []
-    if view_layer.use_pass_normal:
-        passes.append((PASS_NORMAL, 3, "XYZ", "VECTOR"))
-    settings = view_layer.splatray
-    if settings.use_pass_alpha:
-        passes.append((PASS_ALPHA, 1, "A", "VALUE"))
-    if settings.use_pass_gaussian_mask:
-        passes.append((PASS_GAUSSIAN_MASK, 1, "A", "VALUE"))
-    if settings.use_pass_mesh_mask:
-        passes.append((PASS_MESH_MASK, 1, "A", "VALUE"))
-    return passes
+    return [(p.name, p.channels, p.channel_ids, p.kind) for p in asked_passes(view_layer)
+            if p.name not in RESULT_PASSES]
 
 
 class SplatrayRenderEngine(bpy.types.RenderEngine):
@@ -89,11 +109,8 @@ class SplatrayRenderEngine(bpy.types.RenderEngine):
             self.report({"ERROR"}, f"Splatray: {error}")
 
     def update_render_passes(self, scene=None, renderlayer=None):
-        self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", "COLOR")
-        if renderlayer.use_pass_z:
-            self.register_pass(scene, renderlayer, "Depth", 1, "Z", "VALUE")
-        for name, channels, ids, kind in extra_passes(renderlayer):
-            self.register_pass(scene, renderlayer, name, channels, ids, kind)
+        for p in asked_passes(renderlayer):
+            self.register_pass(scene, renderlayer, p.name, p.channels, p.channel_ids, p.kind)
 
     # -------------------------------------------------------------------------------------------- viewport
 
@@ -186,7 +203,7 @@ def render_passes(camera, image, film_transparent: bool = True) -> dict:
         pixels = getattr(image, output)
         if pixels is not None:  # None: an output not rendered
             passes[name] = conversions[name](pixels) if name in conversions else pixels
-    gaussians, surfaces = passes.get(PASS_GAUSSIAN_MASK), passes.get(PASS_MESH_MASK)
+    gaussians, surfaces = (passes.get(name) for name in MASK_PASSES)
     if not film_transparent and gaussians is not None and surfaces is not None:
         # The camera sees the world, so the Combined's alpha is 1: the coverage from the masks (exact per
         # sample: a ray that reaches a surface covers its sample, one that does not covers the Gaussians' alpha).

@@ -1,5 +1,7 @@
 """Settings attached per Blender data type: Scene.splatray, ViewLayer.splatray, Mesh.splatray, PointCloud.splatray
-(native splats) and Scene.splatray_optimize (the Optimize panel)."""
+(native splats) and Scene.splatray_optimize (the Optimize panel). The render settings, the training options and
+the pass toggles are made from their tables (splatray.settings.SETTINGS, splatray.train.trainer.TRAIN_OPTIONS,
+engine.PASSES)."""
 
 from __future__ import annotations
 
@@ -7,8 +9,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from splatray.settings import SETTINGS, Setting
-from splatray.train.trainer import TrainConfig
+from splatray.train.trainer import TRAIN_OPTIONS
 
+from .engine import PASSES
 from .gaussian_object import AXES_ITEMS
 
 # The render settings follow from the engine's table (splatray.settings.SETTINGS: names, defaults, ranges,
@@ -47,7 +50,7 @@ BLENDER_INT_MAX = 2**31 - 1  # Blender's IntProperty is a signed 32-bit int
 def blender_property(setting: Setting, **display):
     """The bpy property of one engine setting: its label, description, default and range."""
     options = dict(name=setting.label, description=setting.description, default=setting.default)
-    options.update(DISPLAY.get(setting.name, {}), **display)
+    options.update(display)
     if setting.choices:
         items = ENUM_ITEMS[setting.name]
         return EnumProperty(items=[(choice, *items[choice]) for choice in setting.choices], **options)
@@ -121,21 +124,18 @@ class SplatrayRenderSettings(bpy.types.PropertyGroup):
 
 
 SplatrayRenderSettings.__annotations__.update(
-    {RENAMED.get(name, name): blender_property(setting) for name, setting in SETTINGS.items()
+    {RENAMED.get(name, name): blender_property(setting, **DISPLAY.get(name, {})) for name, setting in SETTINGS.items()
      if name not in NOT_SHOWN},
     preview_samples=blender_property(SETTINGS["spp"], name="Viewport Samples", soft_max=16,
                                      description="Samples per pixel in the viewport"))
 
 
 class SplatrayViewLayerSettings(bpy.types.PropertyGroup):
-    use_pass_alpha: BoolProperty(name="Alpha", description="A pass with the coverage of the Gaussians and the "
-                                 "surfaces (the Combined's alpha with Transparent Film)", default=False)
-    use_pass_gaussian_mask: BoolProperty(name="Gaussian Mask", default=False,
-                                         description="The alpha of the Gaussians in front of the first surface "
-                                                     "(what the Gaussians cover of the pixel, seen directly)")
-    use_pass_mesh_mask: BoolProperty(name="Mesh Mask", default=False,
-                                     description="The surface coverage: how much of the pixel's camera rays reach "
-                                                 "a surface, whatever Gaussians are in front of it")
+    """Our pass toggles (engine.PASSES; the others are Blender's own ViewLayer properties)."""
+
+
+SplatrayViewLayerSettings.__annotations__.update(
+    {p.toggle: BoolProperty(name=p.name, description=p.description, default=False) for p in PASSES if p.ours})
 
 
 class SplatrayMeshSettings(bpy.types.PropertyGroup):
@@ -158,19 +158,46 @@ class SplatrayPointCloudSettings(bpy.types.PropertyGroup):
                               description="What the Gaussians' colours are (the trainer records it)")
 
 
-class SplatrayOptimizeSettings(bpy.types.PropertyGroup):
-    """What the Optimize panel passes to splatray.optimize (the operator's own properties say what each does)."""
+# The training options the add-on offers: TRAIN_OPTIONS' shown rows, named, ranged and described as the train
+# command's flags, so that the trainer's command line follows from them (optimize.splatray_command).
+TRAINING_SHOWN = tuple(name for name, entry in TRAIN_OPTIONS.items() if entry.shown)
 
-    data: StringProperty(name="Dataset", subtype="FILE_PATH",
-                         description="NeRF-synthetic, instant-ngp (transforms.json) or COLMAP (sparse/0/) folder; "
-                                     "or a folder of photos, or a video (COLMAP solves their poses first)")
-    out: StringProperty(name="Output", subtype="DIR_PATH",
-                        description="Folder for the checkpoint, the PLY and eval.json (empty: beside the .blend)")
-    iterations: IntProperty(name="Iterations", default=TrainConfig.iterations, min=1)
-    max_minutes: FloatProperty(name="Time Limit (min)", default=0.0, min=0.0, description="0: no limit")
-    budget: IntProperty(name="Gaussian Budget", default=TrainConfig.budget, min=1)
-    sh_degree: IntProperty(name="SH Degree", default=TrainConfig.sh_degree, min=0, max=3)
-    resume: BoolProperty(name="Resume", default=False, description="Continue from the output's checkpoint")
+
+def training_property(name: str, **display):
+    """The bpy property of a training option; one without a default (None: none) is 0, which TrainConfig reads
+    as none."""
+    setting = TRAIN_OPTIONS[name].setting
+    return blender_property(setting, **{**({"default": 0} if setting.default is None else {}), **display})
+
+
+class SplatrayTrainingOptions:
+    """Where a training run goes and the training options: the one set of properties of the Optimize panel's
+    settings (Scene.splatray_optimize) and of the operators that start a run (optimize, import photos)."""
+
+    def training_options(self) -> dict:
+        """{option: value} of the shown training options (the train command's flags: training_arguments)."""
+        return {name: getattr(self, name) for name in TRAINING_SHOWN}
+
+
+SplatrayTrainingOptions.__annotations__ = {
+    "out": StringProperty(name="Output", subtype="DIR_PATH",
+                          description="Folder for checkpoint.npz, point_cloud.ply and eval.json (empty: beside the "
+                                      ".blend, or a temporary folder)"),
+    **{name: training_property(name) for name in TRAINING_SHOWN},
+    "resume": BoolProperty(name="Resume", default=False, description="Continue from the output folder's checkpoint"),
+}
+DATASET_PROPERTY = StringProperty(name="Dataset", subtype="FILE_PATH",
+                                  description="NeRF-synthetic (transforms_train.json), instant-ngp (transforms.json) "
+                                              "or COLMAP (sparse/0/, images/) folder; or a folder of photos, or a "
+                                              "video (COLMAP solves their poses first)")
+
+
+class SplatrayOptimizeSettings(SplatrayTrainingOptions, bpy.types.PropertyGroup):
+    """What the Optimize panel shows and passes to splatray.optimize: the dataset, then the training options."""
+
+    data: DATASET_PROPERTY
+
+    SHOWN = ("data", *SplatrayTrainingOptions.__annotations__)  # the panel's order
 
 
 CLASSES = (SplatrayRenderSettings, SplatrayViewLayerSettings, SplatrayMeshSettings, SplatrayPointCloudSettings,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import bpy
 
-from . import gaussian_object as go
+from . import engine, gaussian_object as go
 from .operators import colour, edit, io_splats, optimize
 
 
@@ -126,15 +126,11 @@ class SPLATRAY_PT_passes(_SplatrayPanel, bpy.types.Panel):
 
     def draw(self, context):
         layout = split_layout(self.layout)
-        view_layer = context.view_layer
-        column = layout.column(heading="Include", align=True)
-        column.prop(view_layer, "use_pass_combined")
-        column.prop(view_layer, "use_pass_z")
-        column.prop(view_layer, "use_pass_normal")
-        column.prop(view_layer.splatray, "use_pass_alpha")
-        column = layout.column(heading="Masks", align=True)
-        column.prop(view_layer.splatray, "use_pass_gaussian_mask")
-        column.prop(view_layer.splatray, "use_pass_mesh_mask")
+        for heading in dict.fromkeys(p.heading for p in engine.PASSES):
+            column = layout.column(heading=heading, align=True)
+            for p in engine.PASSES:
+                if p.heading == heading:
+                    column.prop(engine.toggle_owner(context.view_layer, p), p.toggle)
 
 
 class SPLATRAY_PT_gaussians(bpy.types.Panel):
@@ -189,14 +185,14 @@ class SPLATRAY_PT_optimize(bpy.types.Panel):
         running = job is not None and job.running
         column = layout.column()
         column.enabled = not running
-        for name in ("data", "out", "iterations", "max_minutes", "budget", "sh_degree", "resume"):
+        for name in settings.SHOWN:
             column.prop(settings, name)
         if running:
             layout.progress(factor=job.progress, type="BAR", text=job.status_text())
             layout.operator(optimize.SPLATRAY_OT_optimize_cancel.bl_idname, icon="CANCEL")
             return
         op = layout.operator(optimize.SPLATRAY_OT_optimize.bl_idname, icon="PLAY")
-        for name in ("data", "out", "iterations", "max_minutes", "budget", "sh_degree", "resume"):
+        for name in settings.SHOWN:  # the operator's properties are the same set
             setattr(op, name, getattr(settings, name))
         if job is not None:
             layout.label(text=job.status_text(), icon="ERROR" if job.state == "FAILED" else "INFO")

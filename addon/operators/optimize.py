@@ -35,30 +35,25 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, FloatProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
-from splatray.train.trainer import TrainConfig
+from splatray.train.cli import training_arguments
 
 from .. import gaussian_object as go
+from ..properties import DATASET_PROPERTY, SplatrayTrainingOptions, training_property
 
 TICK = 0.25          # seconds between two polls of the running job
 KILL_AFTER = 10.0    # seconds a cancelled trainer gets to checkpoint and exit before it is killed
 LOG_LINES = 200      # the child's non-progress output kept for error messages
 
 
-def splatray_command(data: str, out: str, options: dict) -> list[str]:
-    """The trainer's command line (option names as the CLI's, values None or False left out)."""
+def splatray_command(data: str, out: str, options: dict, resume: bool = False) -> list[str]:
+    """The trainer's command line: `options` ({training option: value}, TRAIN_OPTIONS' names) as its flags."""
     # -P (Python 3.11+): the working directory is not put on the path, so no folder there can shadow splatray.
     safe_path = ["-P"] if sys.version_info >= (3, 11) else []
-    command = [sys.executable, *safe_path, "-m", "splatray", "train", data, "--out", out, "--progress", "json"]
-    for name, value in options.items():
-        if value is None or value is False:
-            continue
-        command.append("--" + name.replace("_", "-"))
-        if value is not True:
-            command.append(str(value))
-    return command
+    return [sys.executable, *safe_path, "-m", "splatray", "train", data, "--out", out, "--progress", "json",
+            *training_arguments(options), *(["--resume"] if resume else [])]
 
 
 def child_environment() -> dict:
@@ -81,10 +76,11 @@ class OptimizeJob:
     state: RUNNING, CANCELLING, then FINISHED (result imported when import_result), CANCELLED or FAILED.
     """
 
-    def __init__(self, data: str, out: str, options: dict, name: str, scene_name: str, import_result: bool = True):
+    def __init__(self, data: str, out: str, options: dict, name: str, scene_name: str, import_result: bool = True,
+                 resume: bool = False):
         self.data, self.out, self.name, self.scene_name = data, out, name, scene_name
         self.import_result = import_result
-        self.command = splatray_command(data, out, options)
+        self.command = splatray_command(data, out, options, resume)
         self.state, self.stage, self.error = "RUNNING", "starting", ""
         self.progress, self.iteration, self.iterations = 0.0, 0, 0
         self.done = self.total = 0  # of the solve's stage in progress
@@ -340,21 +336,9 @@ def default_output(data: str) -> str:
     return str(Path(tempfile.gettempdir()) / "splatray" / name)
 
 
-class _TrainingOptions:
-    """The trainer's options the operators offer (defaults: TrainConfig's) and the job they start."""
+class _TrainingJob(SplatrayTrainingOptions):
+    """The training options (the Optimize panel's own set) and the job an operator starts with them."""
 
-    out: StringProperty(name="Output", subtype="DIR_PATH",
-                        description="Folder for checkpoint.npz, point_cloud.ply and eval.json (empty: beside the "
-                                    ".blend, or a temporary folder)")
-    iterations: IntProperty(name="Iterations", default=TrainConfig.iterations, min=1)
-    max_minutes: FloatProperty(name="Time Limit (min)", default=0.0, min=0.0,
-                               description="Stop after this much training time (0: no limit)")
-    budget: IntProperty(name="Gaussian Budget", default=TrainConfig.budget, min=1)
-    sh_degree: IntProperty(name="SH Degree", default=TrainConfig.sh_degree, min=0, max=3)
-    patch: IntProperty(name="Patch Size", default=TrainConfig.patch_size, min=0,
-                       description="Train on patches of this many pixels (0: whole views)")
-    threads: IntProperty(name="Threads", default=0, min=0, description="0: all cores")
-    resume: BoolProperty(name="Resume", default=False, description="Continue from the output folder's checkpoint")
     import_result: BoolProperty(name="Import Result", default=True)
     wait: BoolProperty(name="Wait", default=False, options={"SKIP_SAVE"},
                        description="Block until the run ends (scripts and background mode, which run no timers)")
@@ -379,10 +363,9 @@ class _TrainingOptions:
         if self.resume and not os.path.isfile(os.path.join(out, "checkpoint.npz")):
             self.report({"ERROR"}, f"Splatray optimize: {out}: no checkpoint.npz to resume from")
             return {"CANCELLED"}
-        options = dict(iterations=self.iterations, max_minutes=self.max_minutes or None, budget=self.budget,
-                       sh_degree=self.sh_degree, patch=self.patch, threads=self.threads, resume=self.resume)
         try:
-            JOB = OptimizeJob(data, out, options, Path(data).stem, context.scene.name, self.import_result)
+            JOB = OptimizeJob(data, out, self.training_options(), Path(data).stem, context.scene.name,
+                              self.import_result, self.resume)
         except OSError as error:
             self.report({"ERROR"}, f"Splatray optimize: cannot start {sys.executable}: {error}")
             return {"CANCELLED"}
@@ -400,7 +383,7 @@ class _TrainingOptions:
         return {"FINISHED"}
 
 
-class SPLATRAY_OT_optimize(_TrainingOptions, bpy.types.Operator):
+class SPLATRAY_OT_optimize(_TrainingJob, bpy.types.Operator):
     """Train a Gaussian scene in the background from a dataset folder (NeRF-synthetic, instant-ngp or COLMAP),
     or from a folder of photos or a video (their poses solved first), and import the result when it finishes"""
 
@@ -408,9 +391,7 @@ class SPLATRAY_OT_optimize(_TrainingOptions, bpy.types.Operator):
     bl_label = "Optimize Gaussians"
     bl_options = {"REGISTER"}
 
-    data: StringProperty(name="Dataset", subtype="FILE_PATH",
-                         description="NeRF-synthetic (transforms_train.json), instant-ngp (transforms.json) or "
-                                     "COLMAP (sparse/0/, images/) folder; or a folder of photos, or a video")
+    data: DATASET_PROPERTY
 
     @classmethod
     def poll(cls, context):
@@ -423,7 +404,7 @@ class SPLATRAY_OT_optimize(_TrainingOptions, bpy.types.Operator):
 VIDEO_GLOB = ";".join(f"*{suffix}" for suffix in (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm"))
 
 
-class SPLATRAY_OT_import_photos(_TrainingOptions, bpy.types.Operator, ImportHelper):
+class SPLATRAY_OT_import_photos(_TrainingJob, bpy.types.Operator, ImportHelper):
     """Gaussian splats from a folder of photos or a video: COLMAP solves the cameras, the trainer fits the
     Gaussians, in the background; the cameras and the splats are imported when it finishes"""
 
@@ -433,8 +414,7 @@ class SPLATRAY_OT_import_photos(_TrainingOptions, bpy.types.Operator, ImportHelp
 
     directory: StringProperty(subtype="DIR_PATH", options={"HIDDEN", "SKIP_SAVE"})
     filter_glob: StringProperty(default=VIDEO_GLOB, options={"HIDDEN"})
-    max_minutes: FloatProperty(name="Time Limit (min)", default=10.0, min=0.0,
-                               description="Stop after this much training time (0: no limit)")
+    max_minutes: training_property("max_minutes", default=10.0)  # a capture of photos: a limit by default
 
     @classmethod
     def poll(cls, context):

@@ -19,8 +19,9 @@ from .io import FORMATS, SplatFileError, format_of, load, read, recorded_color_s
 from . import meshing
 from .io.formats import by_suffix, suffixes, writable
 from .meshing import MESH_SUFFIXES, STAGES, MeshSettings
-from .render import METHODS, SH_VIEWS, RenderCancelled, RenderSettings, render
+from .render import RenderCancelled, render
 from .scene import COLOR_SPACES, Scene
+from .settings import SETTINGS, add_arguments, given_values
 from .train.cli import add_poses_parser, add_train_parser
 from .train.sweep import add_sweep_parser
 
@@ -46,13 +47,7 @@ def _add_render_parser(subparsers) -> None:
     p.add_argument("--orthographic", type=float, metavar="WIDTH", help="orthographic view this many units wide")
     p.add_argument("--aperture", type=float, default=0.0, help="lens radius for depth of field")
     p.add_argument("--focus", type=float, default=1.0, help="focus distance for depth of field")
-    defaults = RenderSettings()
-    p.add_argument("--method", choices=METHODS, default=defaults.method)
-    p.add_argument("--k", type=int, default=defaults.k, help="hits per traversal (kbuffer)")
-    p.add_argument("--spp", type=int, default=defaults.spp, help="samples per pixel")
-    p.add_argument("--alpha-min", type=float, default=defaults.alpha_min)
-    p.add_argument("--transmittance-min", type=float, default=defaults.transmittance_min)
-    p.add_argument("--sh-view", choices=SH_VIEWS, default=defaults.sh_view)
+    add_arguments(p, SETTINGS.values())  # every render setting, --name as in the engine's table
     p.add_argument("--color-space", choices=COLOR_SPACES,
                    help="what the splats' colours are: srgb (trained on photos) or linear (default: what the "
                         "trainer's eval.json beside the file records, else srgb)")
@@ -63,7 +58,6 @@ def _add_render_parser(subparsers) -> None:
     p.add_argument("--denoising-input-passes", choices=INPUT_PASSES, default=denoising.input_passes)
     p.add_argument("--denoising-prefilter", choices=PREFILTERS, default=denoising.prefilter)
     p.add_argument("--denoising-quality", choices=QUALITIES, default=denoising.quality)
-    p.add_argument("--threads", type=int, default=0, help="0: all cores")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_render)
 
@@ -84,8 +78,7 @@ def _run_render(args) -> int:
     decoded = read(args.scene)
     cloud = decoded.cloud
     camera = _camera(args, cloud)
-    settings = dict(k=args.k, spp=args.spp, alpha_min=args.alpha_min, transmittance_min=args.transmittance_min,
-                    sh_view=args.sh_view, threads=args.threads)
+    settings = given_values(args, SETTINGS.values())
     with tqdm(total=100, desc=f"render {camera.width}x{camera.height}", unit="%", disable=args.quiet,
               bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}") as bar:
         def progress(fraction: float) -> bool:
@@ -93,7 +86,7 @@ def _run_render(args) -> int:
             return True
         scene = Scene()
         scene.add_cloud(cloud, color_space=args.color_space or recorded_color_space(args.scene, decoded.color_space))
-        image = render(scene, camera, method=args.method, progress=progress, **settings)
+        image = render(scene, camera, progress=progress, **settings)
     rgba = image.rgba
     if args.use_denoising:
         rgba = denoise(image, DenoiseSettings(args.denoising_input_passes, args.denoising_prefilter,

@@ -26,7 +26,7 @@ def test_photos_become_cameras_and_splats(optimize, bpy_scene, tmp_path):  # noq
             image.resize((243, 363), Image.LANCZOS).save(photos / photo.name, quality=95)
     out = tmp_path / "run"
     assert bpy.ops.splatray.import_photos(directory=str(photos), out=str(out), iterations=30, max_minutes=0,
-                                          patch=32, sh_degree=0, threads=2) == {"FINISHED"}
+                                          patch_size=32, sh_degree=0, threads=2) == {"FINISHED"}
     job = optimize.current_job()
     stages = set()
     drive(optimize, lambda job: stages.add(job.status_text().split(" ")[0]) and False, timeout=300)

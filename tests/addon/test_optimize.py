@@ -19,7 +19,7 @@ import splatray as sr
 from addon_helpers import DATA
 
 HOTDOG = DATA / "hotdog_dummy"
-QUICK = dict(patch=24, sh_degree=0, threads=2)
+QUICK = dict(patch_size=24, sh_degree=0, threads=2)
 
 
 @pytest.fixture

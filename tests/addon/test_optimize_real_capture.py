@@ -14,7 +14,7 @@ from addon_helpers import DATA
 from test_optimize import drive, optimize  # noqa: F401  (the fixture)
 
 LUND_DOOR = DATA / "real_capture" / "lund_door"
-QUICK = dict(patch=24, sh_degree=0, threads=2)
+QUICK = dict(patch_size=24, sh_degree=0, threads=2)
 
 
 def test_cancel_resume_and_import_on_a_real_capture(optimize, bpy_scene, tmp_path):  # noqa: F811

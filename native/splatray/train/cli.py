@@ -2,7 +2,7 @@
 instant-ngp transforms.json or a COLMAP sparse model), or from a capture without poses (a folder of photos, a
 video), whose poses and points COLMAP solves first into DIR/colmap/ (kept, and reused by --resume).
 
-DIR receives checkpoint.npz (atomic, every --checkpoint-every iterations and at the end), point_cloud.ply (a
+DIR receives checkpoint.npz (atomic, every --checkpoint-interval iterations and at the end), point_cloud.ply (a
 standard 3DGS PLY, in the dataset's world), initialisation.json (what training started from: the dataset's
 points, points triangulated from its poses, or random Gaussians, and why) and eval.json (PSNR, SSIM, Gaussian
 count and seconds on the held-out views, the resolution scored at). --resume continues from DIR's checkpoint
@@ -14,6 +14,7 @@ object per line on stdout (what the Blender add-on reads).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import threading
@@ -32,8 +33,8 @@ from ..io import save
 from ..io.files import write_atomically
 from ..jobs import PROGRESS_INTERVAL, StageProgress, emitter, terminate_handling
 from ..scene import COLOR_SPACES
-from .differentiable import DIFFERENTIABLE_METHODS
-from .trainer import TrainConfig, Trainer, TrainingDiverged
+from ..settings import add_arguments, command_line, field_values, given_values
+from .trainer import TRAIN_OPTIONS, TrainConfig, Trainer, TrainingDiverged
 
 CHECKPOINT = "checkpoint.npz"
 PLY = "point_cloud.ply"
@@ -72,24 +73,11 @@ def add_train_parser(subparsers) -> None:
                                 "folder of photos or a video without poses (COLMAP solves them first)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
-    defaults = TrainConfig()
-    p.add_argument("--iterations", type=int, help=f"default {defaults.iterations}; with --resume, a new total")
-    p.add_argument("--max-minutes", type=float, help="stop after this much training time (with --resume too)")
-    p.add_argument("--method", choices=DIFFERENTIABLE_METHODS, default=defaults.method,
-                   help="the render method trained through (and scored with): kbuffer (particles) or volume (a "
-                        "density field); a resumed run keeps its checkpoint's")
-    p.add_argument("--budget", type=int, default=defaults.budget, help="most Gaussians densification may reach")
-    p.add_argument("--sh-degree", type=int, default=defaults.sh_degree)
-    p.add_argument("--background", type=float, nargs=3, default=defaults.background, metavar=("R", "G", "B"),
-                   help="colour the RGBA images are composited over (default white); photos without alpha "
-                        "are not composited")
+    add_arguments(p, (entry.setting for entry in TRAIN_OPTIONS.values()))
+    p.add_argument("--lr-scale", type=float, default=1.0, help="multiplies every learning rate")
     p.add_argument("--color-space", choices=COLOR_SPACES, default="srgb",
                    help="what the images' values are: srgb (photos, the default) or linear; eval.json records it, "
                         "for the renderer to show the splats as trained")
-    p.add_argument("--patch", type=int, default=defaults.patch_size, help="patch size in pixels (0: whole views)")
-    p.add_argument("--seed", type=int, default=defaults.seed)
-    p.add_argument("--lr-scale", type=float, default=1.0, help="multiplies every learning rate")
-    p.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_interval)
     p.add_argument("--test-every", type=int, default=TEST_EVERY,
                    help="instant-ngp and COLMAP: hold out every Nth view for eval.json (0: none; the training "
                         "views are scored then, as they are for datasets with fewer than N views)")
@@ -102,7 +90,6 @@ def add_train_parser(subparsers) -> None:
                    help="auto: start from the dataset's points, else from points triangulated from its poses "
                         "(photos), else random; random: random Gaussians where the cameras look")
     add_capture_arguments(p)
-    p.add_argument("--threads", type=int, default=0, help="0: all cores")
     p.add_argument("--progress", choices=("bar", "json", "none"), default="bar",
                    help="a progress bar on stderr, JSON lines on stdout, or nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar (--progress none)")
@@ -131,7 +118,8 @@ def run_poses(args) -> int:
     state: dict = {}
     with terminate_handling(state):
         try:
-            result = solve_unposed(args, Path(args.out), StageProgress(args.progress), state)
+            result = solve_unposed(args, Path(args.out), StageProgress(args.progress), state, args.threads,
+                                      args.seed)
         except SfmCancelled:
             print("splatray: stopped; nothing of the solve is kept but the copied photos", file=sys.stderr)
             return 130
@@ -140,16 +128,26 @@ def run_poses(args) -> int:
     return 0
 
 
+LEARNING_RATES = ("lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations", "lr_opacity_logits")
+
+
+def given_options(args) -> dict:
+    """The training options the command line gave, {presented name: value} (TRAIN_OPTIONS)."""
+    return given_values(args, (entry.setting for entry in TRAIN_OPTIONS.values()))
+
+
+def training_arguments(values: dict) -> list[str]:
+    """The train command's flags that set these training options ({presented name: value}; None left out)."""
+    return command_line({name: entry.setting for name, entry in TRAIN_OPTIONS.items()}, values)
+
+
 def _config(args) -> TrainConfig:
-    d = TrainConfig(method=args.method)
-    return TrainConfig(method=args.method, iterations=args.iterations or d.iterations, budget=args.budget,
-                       sh_degree=args.sh_degree, background=tuple(args.background), patch_size=args.patch,
-                       seed=args.seed, checkpoint_interval=args.checkpoint_every, threads=args.threads,
-                       max_seconds=None if args.max_minutes is None else 60 * args.max_minutes,
-                       lr_sh_dc=d.sh_dc_rate() * args.lr_scale,
-                       **{name: getattr(d, name) * args.lr_scale for name in (
-                           "lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations",
-                           "lr_opacity_logits")})
+    """TrainConfig's defaults with the options given; --lr-scale multiplies every learning rate. The colours'
+    rate is recorded as the method's (SH_DC_RATES) when not given, so that a resumed run keeps the one it began
+    with."""
+    config = TrainConfig(**field_values(TRAIN_OPTIONS, given_options(args)))
+    return dataclasses.replace(config, lr_sh_dc=config.sh_dc_rate() * args.lr_scale,
+                               **{name: getattr(config, name) * args.lr_scale for name in LEARNING_RATES})
 
 
 class _Stop(Exception):
@@ -160,13 +158,13 @@ def _write_json(path: Path, document: dict) -> None:
     write_atomically(path, lambda stream: stream.write((json.dumps(document, indent=2) + "\n").encode()))
 
 
-def solve_unposed(args, folder: Path, stages: StageProgress, state: dict):
+def solve_unposed(args, folder: Path, stages: StageProgress, state: dict, threads: int, seed: int):
     """The COLMAP dataset folder of a capture without poses (solved into `folder`, or reused there), with its
     summary printed; raises SfmCancelled when SIGTERM arrives meanwhile."""
     state["cancel"] = threading.Event()
     try:
         result = solve_capture(args.data, folder, fps=args.fps, max_frames=args.max_frames,
-                               matcher=args.matcher, threads=args.threads, seed=args.seed, progress=stages,
+                               matcher=args.matcher, threads=threads, seed=seed, progress=stages,
                                cancel=state["cancel"])
     finally:
         state.pop("cancel", None)
@@ -195,7 +193,7 @@ def run_train(args) -> int:
             out.mkdir(parents=True, exist_ok=True)
             emit("stage", stage="poses", data=str(data))
             try:
-                solve = solve_unposed(args, out / COLMAP_FOLDER, stages, state)
+                solve = solve_unposed(args, out / COLMAP_FOLDER, stages, state, config.threads, config.seed)
             except SfmCancelled:
                 emit("cancelled", stage="poses")
                 print("splatray: stopped while solving the poses; run the same command again to solve them",
@@ -208,14 +206,15 @@ def run_train(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         if args.resume:
             trainer = Trainer.resume(checkpoint, dataset.train)
-            trainer.config.iterations = args.iterations or trainer.config.iterations
+            # The checkpoint's settings, but for a new total and time limit.
+            trainer.config.iterations = given_options(args).get("iterations", trainer.config.iterations)
             trainer.config.max_seconds = config.max_seconds
             initialisation = json.loads((out / INITIALISATION).read_text()) if (out / INITIALISATION).is_file() \
                 else None
         else:
             state["cancel"] = threading.Event()
             try:
-                points, colors, start = initial_points(dataset, out / "triangulation", args.init, args.threads,
+                points, colors, start = initial_points(dataset, out / "triangulation", args.init, config.threads,
                                                        stages, state["cancel"])
             except SfmCancelled:
                 emit("cancelled", stage="triangulation")

@@ -20,6 +20,7 @@ from ..datasets.views import in_view, pixel_coordinates
 from ..io.files import write_atomically
 from ..metrics import psnr
 from ..render import RenderSettings
+from ..settings import option, options_of
 from .adam import Adam
 from .density import DensityConfig, DensityStatistics, densify_and_prune, focal_length_pixels, reset_opacities
 from .differentiable import DIFFERENTIABLE_METHODS, DifferentiableRender, Gradients
@@ -52,65 +53,102 @@ THRESHOLD_PIXELS = 64 * 64
 
 @dataclass
 class TrainConfig:
-    method: str = "kbuffer"             # the render method trained through: kbuffer or volume
-    iterations: int = 7000
-    max_seconds: float | None = None   # stop early after this much training time
-    seed: int = 0
-    background: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    initial_count: int = 5000
-    initial_box: float = 0.33           # half size of the initial cube, as a fraction of the camera distance
+    """Every option of a training run, declared once: the train command's flags (--name), the add-on's properties
+    (the shown ones) and the trainer's command line in Blender are made from these rows (TRAIN_OPTIONS)."""
+
+    method: str = option("kbuffer", "Method", "the render method trained through (and scored with): kbuffer "
+                         "(particles) or volume (a density field); a resumed run keeps its checkpoint's",
+                         choices=DIFFERENTIABLE_METHODS)
+    iterations: int = option(7000, "Iterations", "training steps (with --resume, a new total)", 1, shown=True)
+    max_seconds: float | None = option(None, "Time Limit (min)", "stop after this much training time, in minutes "
+                                       "(0: no limit; with --resume too)", 0, shown=True, name="max_minutes",
+                                       scale=60)
+    seed: int = option(0, "Seed", "seed of the initialisation and of the views' and patches' order", 0)
+    background: tuple[float, float, float] = option(
+        (1.0, 1.0, 1.0), "Background", "colour the RGBA images are composited over (R G B); photos without alpha "
+        "are not composited")
+    initial_count: int = option(5000, "Initial Gaussians", "random Gaussians a dataset without points starts "
+                                "from", 1)
+    initial_box: float = option(0.33, "Initial Box", "half size of the random start's cube, as a fraction of the "
+                                "camera distance", 0)
     # Photos without alpha show an unbounded scene: a shell of this many Gaussians, at this many times the
     # distance of the farthest points (or the cameras) from the cameras' centre, stands for what is far away.
-    background_count: int = 2000
-    background_distance: float = 2.0
-    sh_degree: int = 3
-    sh_degree_interval: int = 1000      # one more SH band every this many iterations
+    background_count: int = option(2000, "Background Gaussians", "Gaussians of the shell that stands for the "
+                                   "far scene of photos without alpha", 0)
+    background_distance: float = option(2.0, "Background Distance", "the shell's distance, in times the farthest "
+                                        "points' (more than 1)", 1)
+    sh_degree: int = option(3, "SH Degree", "most spherical-harmonics degree of the colours", 0, 3, shown=True)
+    sh_degree_interval: int = option(1000, "SH Degree Interval", "one more SH band every this many iterations", 1)
     # Learning rates; the means' decays exponentially from initial to final, both times the scene extent.
-    lr_means_initial: float = 1.6e-4
-    lr_means_final: float = 1.6e-6
-    lr_log_scales: float = 1e-2         # twice 3DGS's (docs/training.md)
-    lr_rotations: float = 1e-3
-    lr_opacity_logits: float = 0.05
-    lr_sh_dc: float | None = None      # None: the method's own, SH_DC_RATES (docs/training.md)
-    lr_sh_rest_divisor: float = 20.0
-    patch_size: int = 96                # train on random square patches of the views (0: whole images)
-    ssim_weight: float = 0.2
-    isotropy_weight: float = 0.1
-    isotropy_max_ratio: float = 10.0
-    densify_from: int = 300
-    densify_until: int = 3500
-    densify_interval: int = 100
-    gradient_threshold: float = 2e-5    # for steps of THRESHOLD_PIXELS pixels, scaled to the steps' own
-    clone_max_scale: float = 0.01
-    prune_opacity: float = 0.005
-    prune_max_scale: float = 0.1
-    opacity_reset_interval: int = 3000
-    opacity_reset_value: float = 0.01
+    lr_means_initial: float = option(1.6e-4, "Means Rate", "the means' first learning rate, times the scene "
+                                     "extent", 0)
+    lr_means_final: float = option(1.6e-6, "Means Final Rate", "the means' last learning rate, times the scene "
+                                   "extent", 0)
+    lr_log_scales: float = option(1e-2, "Scales Rate", "the log scales' learning rate (twice 3DGS's: "
+                                  "docs/training.md)", 0)
+    lr_rotations: float = option(1e-3, "Rotations Rate", "the rotations' learning rate", 0)
+    lr_opacity_logits: float = option(0.05, "Opacities Rate", "the opacity logits' learning rate", 0)
+    lr_sh_dc: float | None = option(None, "SH Band 0 Rate", "the base colours' learning rate (default: the "
+                                    "method's own, SH_DC_RATES: docs/training.md)", 0)
+    lr_sh_rest_divisor: float = option(20.0, "SH Rest Divisor", "the higher SH bands learn this many times more "
+                                       "slowly than band 0", 0)
+    patch_size: int = option(96, "Patch Size", "train on random square patches of this many pixels (0: whole "
+                             "views)", 0, aliases=("patch",), shown=True)
+    ssim_weight: float = option(0.2, "SSIM Weight", "the D-SSIM term's share of the photometric loss", 0, 1)
+    isotropy_weight: float = option(0.1, "Isotropy Weight", "weight of the loss on needle-like Gaussians", 0)
+    isotropy_max_ratio: float = option(10.0, "Isotropy Ratio", "largest ratio of a Gaussian's scales the "
+                                       "isotropy loss allows", 1)
+    densify_from: int = option(300, "Densify From", "first iteration of density control", 0)
+    densify_until: int = option(3500, "Densify Until", "last iteration of density control", 0)
+    densify_interval: int = option(100, "Densify Interval", "iterations between two densifications", 1)
+    gradient_threshold: float = option(2e-5, "Gradient Threshold", "densify Gaussians whose mean's gradient "
+                                       "exceeds this, for steps of 64x64 pixels (scaled to the steps' own)", 0)
+    clone_max_scale: float = option(0.01, "Clone Scale", "Gaussians densified smaller than this (times the scene "
+                                    "extent) are cloned, larger ones split", 0)
+    prune_opacity: float = option(0.005, "Prune Opacity", "Gaussians fainter than this are pruned", 0, 1)
+    prune_max_scale: float = option(0.1, "Prune Scale", "Gaussians larger than this (times the scene extent) are "
+                                    "pruned", 0)
+    opacity_reset_interval: int = option(3000, "Opacity Reset Interval", "iterations between two opacity "
+                                         "resets", 1)
+    opacity_reset_value: float = option(0.01, "Opacity Reset Value", "the opacity a reset lowers the Gaussians "
+                                        "to", 0, 1)
     # A reset fires only while density control has at least this many iterations left: the opacities recover and
     # pruning removes the Gaussians that stay transparent, which is what the reset is for.
-    opacity_reset_recovery: int = 1000
-    budget: int = 60_000               # most Gaussians (lego_200 needs no more: docs/training.md)
-    checkpoint_interval: int = 500
-    threads: int = 0
+    opacity_reset_recovery: int = option(1000, "Opacity Reset Recovery", "a reset fires only while density "
+                                         "control has this many iterations left", 0)
+    budget: int = option(60_000, "Gaussian Budget", "most Gaussians densification may reach (lego_200 needs no "
+                         "more: docs/training.md)", 1, shown=True)
+    checkpoint_interval: int = option(500, "Checkpoint Interval", "iterations between two checkpoints", 1,
+                                      aliases=("checkpoint_every",))
+    threads: int = option(0, "Threads", "render threads (0: all cores)", 0, shown=True)
     render: dict = field(default_factory=dict)  # RenderSettings overrides (k, alpha_min, ...)
     # volume: the march's step at distance t spans this many pixel footprints (volume_beta = the views' focal
     # length in pixels over it), decaying exponentially from the first to the final over the schedule, unless
     # render sets volume_beta
-    volume_step_pixels: float = 2.0
-    volume_step_pixels_final: float = 0.5
+    volume_step_pixels: float = option(2.0, "Volume Step", "volume: the march's first step, in pixel footprints "
+                                       "(more than 0)", 0)
+    volume_step_pixels_final: float = option(0.5, "Volume Final Step", "volume: the march's last step, in pixel "
+                                             "footprints (more than 0)", 0)
 
     def __post_init__(self) -> None:
         if self.method not in DIFFERENTIABLE_METHODS:
             raise ValueError(f"train: method '{self.method}' is not one of {DIFFERENTIABLE_METHODS}")
-        if self.iterations < 1 or self.budget < 1 or self.initial_count < 1:
-            raise ValueError("train: iterations, budget and initial_count must be at least 1")
-        if self.background_count < 0 or not self.background_distance > 1:
-            raise ValueError("train: background_count must be >= 0 and background_distance > 1")
+        for entry in TRAIN_OPTIONS.values():
+            value, s = getattr(self, entry.field), entry.setting
+            if value is None or s.size > 1 or s.choices:
+                continue
+            low, high = (entry.field_value(bound) for bound in (s.minimum, s.maximum))
+            if low is not None and value < low:
+                raise ValueError(f"train: {entry.field} {value} must be at least {low}")
+            if high is not None and value > high:
+                raise ValueError(f"train: {entry.field} {value} must be at most {high}")
+        if self.max_seconds == 0:
+            self.max_seconds = None  # 0: no limit, as the add-on's property says it
+        if not self.background_distance > 1:
+            raise ValueError("train: background_distance must be > 1")
         for name in ("volume_step_pixels", "volume_step_pixels_final"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"train: {name} {getattr(self, name)} must be positive")
-        if not 0 <= self.sh_degree <= 3:
-            raise ValueError(f"train: sh_degree {self.sh_degree} is not in 0..3")
         for name in ("lr_means_initial", "lr_means_final", "lr_log_scales", "lr_rotations", "lr_opacity_logits",
                      "lr_sh_dc"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
@@ -127,6 +165,11 @@ class TrainConfig:
         """Density control's settings for training steps of `pixels_per_step` pixels each."""
         threshold = self.gradient_threshold * THRESHOLD_PIXELS / pixels_per_step
         return DensityConfig(threshold, self.clone_max_scale, self.prune_opacity, self.prune_max_scale, self.budget)
+
+
+# TrainConfig's options by presented name (max_seconds as max_minutes): the train command's flags, the add-on's
+# properties (the shown ones), the command line the add-on starts the trainer with.
+TRAIN_OPTIONS = options_of(TrainConfig)
 
 
 @dataclass
