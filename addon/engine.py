@@ -33,16 +33,17 @@ class Pass(NamedTuple):
     channel_ids: str
     kind: str            # Blender's pass type
     toggle: str          # the view layer's property that asks for it
-    description: str
+    description: str     # what it holds (for ours, the toggle's tooltip)
     ours: bool = True    # the toggle is ours (ViewLayer.splatray), else Blender's own (ViewLayer)
     heading: str = "Include"  # the Passes panel's column
 
 
 PASSES = (
-    Pass("Combined", "rgba", 4, "RGBA", "COLOR", "use_pass_combined", "RGBA (always delivered)", ours=False),
+    Pass("Combined", "rgba", 4, "RGBA", "COLOR", "use_pass_combined", "Linear premultiplied RGBA (always "
+         "delivered)", ours=False),
     Pass("Depth", "depth", 1, "Z", "VALUE", "use_pass_z", "Blender's Z: the distance along the view axis, 1e10 "
          "where empty", ours=False),
-    Pass("Normal", "normal", 3, "XYZ", "VECTOR", "use_pass_normal", "world-space shading normal of the first "
+    Pass("Normal", "normal", 3, "XYZ", "VECTOR", "use_pass_normal", "World-space shading normal of the first "
          "surface, averaged over the pixel's samples (0: none)", ours=False),
     Pass("Alpha", "rgba", 1, "A", "VALUE", "use_pass_alpha", "A pass with the coverage of the Gaussians and the "
          "surfaces (the Combined's alpha with Transparent Film; with an opaque film, from the two masks)"),

@@ -48,7 +48,8 @@ BLENDER_INT_MAX = 2**31 - 1  # Blender's IntProperty is a signed 32-bit int
 
 
 def blender_property(setting: Setting, **display):
-    """The bpy property of one engine setting: its label, description, default and range."""
+    """The bpy property of one setting (a render setting, a training option): its label, description, default
+    and range; `display` adds to them or overrides them."""
     options = dict(name=setting.label, description=setting.description, default=setting.default)
     options.update(display)
     if setting.choices:

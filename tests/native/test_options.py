@@ -116,7 +116,8 @@ def test_a_render_setting_the_cli_did_not_list_reaches_the_render(blob, tmp_path
     cloud, path = blob
     camera = sr.Camera.framing(cloud.means, 40, 30, 50)
     for flags, settings in ((["--bound-scale", "0.4"], dict(bound_scale=0.4)),
-                            (["--method", "volume", "--density-scale", "0.3"], dict(method="volume", density_scale=0.3))):
+                            (["--method", "volume", "--density-scale", "0.3"],
+                             dict(method="volume", density_scale=0.3))):
         out = tmp_path / "view.exr"
         assert main(["render", str(path), "--out", str(out), "--width", "40", "--height", "30", "--quiet",
                      "--no-denoising", *flags]) == 0

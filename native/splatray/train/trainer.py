@@ -56,78 +56,78 @@ class TrainConfig:
     """Every option of a training run, declared once: the train command's flags (--name), the add-on's properties
     (the shown ones) and the trainer's command line in Blender are made from these rows (TRAIN_OPTIONS)."""
 
-    method: str = option("kbuffer", "Method", "the render method trained through (and scored with): kbuffer "
+    method: str = option("kbuffer", "Method", "The render method trained through (and scored with): kbuffer "
                          "(particles) or volume (a density field); a resumed run keeps its checkpoint's",
                          choices=DIFFERENTIABLE_METHODS)
-    iterations: int = option(7000, "Iterations", "training steps (with --resume, a new total)", 1, shown=True)
-    max_seconds: float | None = option(None, "Time Limit (min)", "stop after this much training time, in minutes "
-                                       "(0: no limit; with --resume too)", 0, shown=True, name="max_minutes",
+    iterations: int = option(7000, "Iterations", "Training steps (a resumed run: the new total)", 1, shown=True)
+    max_seconds: float | None = option(None, "Time Limit (min)", "Stop after this much training time, in minutes "
+                                       "(0: no limit; a resumed run too)", 0, shown=True, name="max_minutes",
                                        scale=60)
-    seed: int = option(0, "Seed", "seed of the initialisation and of the views' and patches' order", 0)
+    seed: int = option(0, "Seed", "Seed of the initialisation and of the views' and patches' order", 0)
     background: tuple[float, float, float] = option(
-        (1.0, 1.0, 1.0), "Background", "colour the RGBA images are composited over (R G B); photos without alpha "
+        (1.0, 1.0, 1.0), "Background", "Colour the RGBA images are composited over (R G B); photos without alpha "
         "are not composited")
-    initial_count: int = option(5000, "Initial Gaussians", "random Gaussians a dataset without points starts "
+    initial_count: int = option(5000, "Initial Gaussians", "Random Gaussians a dataset without points starts "
                                 "from", 1)
-    initial_box: float = option(0.33, "Initial Box", "half size of the random start's cube, as a fraction of the "
+    initial_box: float = option(0.33, "Initial Box", "Half size of the random start's cube, as a fraction of the "
                                 "camera distance", 0)
     # Photos without alpha show an unbounded scene: a shell of this many Gaussians, at this many times the
     # distance of the farthest points (or the cameras) from the cameras' centre, stands for what is far away.
     background_count: int = option(2000, "Background Gaussians", "Gaussians of the shell that stands for the "
                                    "far scene of photos without alpha", 0)
-    background_distance: float = option(2.0, "Background Distance", "the shell's distance, in times the farthest "
+    background_distance: float = option(2.0, "Background Distance", "The shell's distance, in times the farthest "
                                         "points' (more than 1)", 1)
-    sh_degree: int = option(3, "SH Degree", "most spherical-harmonics degree of the colours", 0, 3, shown=True)
-    sh_degree_interval: int = option(1000, "SH Degree Interval", "one more SH band every this many iterations", 1)
+    sh_degree: int = option(3, "SH Degree", "Highest spherical-harmonics degree of the colours", 0, 3, shown=True)
+    sh_degree_interval: int = option(1000, "SH Degree Interval", "One more SH band every this many iterations", 1)
     # Learning rates; the means' decays exponentially from initial to final, both times the scene extent.
-    lr_means_initial: float = option(1.6e-4, "Means Rate", "the means' first learning rate, times the scene "
+    lr_means_initial: float = option(1.6e-4, "Means Rate", "The means' first learning rate, times the scene "
                                      "extent", 0)
-    lr_means_final: float = option(1.6e-6, "Means Final Rate", "the means' last learning rate, times the scene "
+    lr_means_final: float = option(1.6e-6, "Means Final Rate", "The means' last learning rate, times the scene "
                                    "extent", 0)
-    lr_log_scales: float = option(1e-2, "Scales Rate", "the log scales' learning rate (twice 3DGS's: "
+    lr_log_scales: float = option(1e-2, "Scales Rate", "The log scales' learning rate (twice 3DGS's: "
                                   "docs/training.md)", 0)
-    lr_rotations: float = option(1e-3, "Rotations Rate", "the rotations' learning rate", 0)
-    lr_opacity_logits: float = option(0.05, "Opacities Rate", "the opacity logits' learning rate", 0)
-    lr_sh_dc: float | None = option(None, "SH Band 0 Rate", "the base colours' learning rate (default: the "
+    lr_rotations: float = option(1e-3, "Rotations Rate", "The rotations' learning rate", 0)
+    lr_opacity_logits: float = option(0.05, "Opacities Rate", "The opacity logits' learning rate", 0)
+    lr_sh_dc: float | None = option(None, "SH Band 0 Rate", "The base colours' learning rate (default: the "
                                     "method's own, SH_DC_RATES: docs/training.md)", 0)
-    lr_sh_rest_divisor: float = option(20.0, "SH Rest Divisor", "the higher SH bands learn this many times more "
+    lr_sh_rest_divisor: float = option(20.0, "SH Rest Divisor", "The higher SH bands learn this many times more "
                                        "slowly than band 0", 0)
-    patch_size: int = option(96, "Patch Size", "train on random square patches of this many pixels (0: whole "
+    patch_size: int = option(96, "Patch Size", "Train on random square patches of this many pixels (0: whole "
                              "views)", 0, aliases=("patch",), shown=True)
-    ssim_weight: float = option(0.2, "SSIM Weight", "the D-SSIM term's share of the photometric loss", 0, 1)
-    isotropy_weight: float = option(0.1, "Isotropy Weight", "weight of the loss on needle-like Gaussians", 0)
-    isotropy_max_ratio: float = option(10.0, "Isotropy Ratio", "largest ratio of a Gaussian's scales the "
+    ssim_weight: float = option(0.2, "SSIM Weight", "The D-SSIM term's share of the photometric loss", 0, 1)
+    isotropy_weight: float = option(0.1, "Isotropy Weight", "Weight of the loss on needle-like Gaussians", 0)
+    isotropy_max_ratio: float = option(10.0, "Isotropy Ratio", "Largest ratio of a Gaussian's scales the "
                                        "isotropy loss allows", 1)
-    densify_from: int = option(300, "Densify From", "first iteration of density control", 0)
-    densify_until: int = option(3500, "Densify Until", "last iteration of density control", 0)
-    densify_interval: int = option(100, "Densify Interval", "iterations between two densifications", 1)
-    gradient_threshold: float = option(2e-5, "Gradient Threshold", "densify Gaussians whose mean's gradient "
+    densify_from: int = option(300, "Densify From", "First iteration of density control", 0)
+    densify_until: int = option(3500, "Densify Until", "Last iteration of density control", 0)
+    densify_interval: int = option(100, "Densify Interval", "Iterations between two densifications", 1)
+    gradient_threshold: float = option(2e-5, "Gradient Threshold", "Densify Gaussians whose mean's gradient "
                                        "exceeds this, for steps of 64x64 pixels (scaled to the steps' own)", 0)
     clone_max_scale: float = option(0.01, "Clone Scale", "Gaussians densified smaller than this (times the scene "
                                     "extent) are cloned, larger ones split", 0)
     prune_opacity: float = option(0.005, "Prune Opacity", "Gaussians fainter than this are pruned", 0, 1)
     prune_max_scale: float = option(0.1, "Prune Scale", "Gaussians larger than this (times the scene extent) are "
                                     "pruned", 0)
-    opacity_reset_interval: int = option(3000, "Opacity Reset Interval", "iterations between two opacity "
+    opacity_reset_interval: int = option(3000, "Opacity Reset Interval", "Iterations between two opacity "
                                          "resets", 1)
-    opacity_reset_value: float = option(0.01, "Opacity Reset Value", "the opacity a reset lowers the Gaussians "
+    opacity_reset_value: float = option(0.01, "Opacity Reset Value", "The opacity a reset lowers the Gaussians "
                                         "to", 0, 1)
     # A reset fires only while density control has at least this many iterations left: the opacities recover and
     # pruning removes the Gaussians that stay transparent, which is what the reset is for.
-    opacity_reset_recovery: int = option(1000, "Opacity Reset Recovery", "a reset fires only while density "
+    opacity_reset_recovery: int = option(1000, "Opacity Reset Recovery", "A reset fires only while density "
                                          "control has this many iterations left", 0)
-    budget: int = option(60_000, "Gaussian Budget", "most Gaussians densification may reach (lego_200 needs no "
+    budget: int = option(60_000, "Gaussian Budget", "Most Gaussians densification may reach (lego_200 needs no "
                          "more: docs/training.md)", 1, shown=True)
-    checkpoint_interval: int = option(500, "Checkpoint Interval", "iterations between two checkpoints", 1,
+    checkpoint_interval: int = option(500, "Checkpoint Interval", "Iterations between two checkpoints", 1,
                                       aliases=("checkpoint_every",))
-    threads: int = option(0, "Threads", "render threads (0: all cores)", 0, shown=True)
+    threads: int = option(0, "Threads", "Render threads (0: all cores)", 0, shown=True)
     render: dict = field(default_factory=dict)  # RenderSettings overrides (k, alpha_min, ...)
     # volume: the march's step at distance t spans this many pixel footprints (volume_beta = the views' focal
     # length in pixels over it), decaying exponentially from the first to the final over the schedule, unless
     # render sets volume_beta
-    volume_step_pixels: float = option(2.0, "Volume Step", "volume: the march's first step, in pixel footprints "
+    volume_step_pixels: float = option(2.0, "Volume Step", "Volume: the march's first step, in pixel footprints "
                                        "(more than 0)", 0)
-    volume_step_pixels_final: float = option(0.5, "Volume Final Step", "volume: the march's last step, in pixel "
+    volume_step_pixels_final: float = option(0.5, "Volume Final Step", "Volume: the march's last step, in pixel "
                                              "footprints (more than 0)", 0)
 
     def __post_init__(self) -> None:
