@@ -148,19 +148,20 @@ def flag(name: str) -> str:
 
 def add_arguments(parser, settings: Iterable[Setting]) -> None:
     """One flag per setting (--name, and --alias for each older name): its type, choices, number of values and a
-    help of its label, description and default. A flag not given leaves its name unset in the parsed arguments
+    help of its description and default. A flag not given leaves its name unset in the parsed arguments
     (argparse.SUPPRESS: given_values), so that the defaults are the table's own."""
     for s in settings:
-        default = "none" if s.default is None else " ".join(map(str, s.default)) if s.size > 1 else s.default
-        text = f"{s.label}: {s.description} (default {default})".replace("%", "%%")
+        shown = lambda value: f"{value:.6g}" if isinstance(value, float) else str(value)  # noqa: E731 (float32s)
+        default = "none" if s.default is None else " ".join(map(shown, s.default if s.size > 1 else [s.default]))
+        text = f"{s.description} (default {default})".replace("%", "%%")
         options = dict(dest=s.name, default=argparse.SUPPRESS, help=text)
         if s.type is bool:
             options["action"] = argparse.BooleanOptionalAction
         else:
             options.update(type=s.type, choices=s.choices or None, nargs=s.size if s.size > 1 else None)
             if not s.choices:
-                options["metavar"] = ("N" if s.type is int else "X",) * s.size if s.size > 1 else \
-                    "N" if s.type is int else "X"
+                metavar = "N" if s.type is int else "X"
+                options["metavar"] = (metavar,) * s.size if s.size > 1 else metavar
         parser.add_argument(flag(s.name), *map(flag, s.aliases), **options)
 
 

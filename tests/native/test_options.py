@@ -72,6 +72,8 @@ def test_the_tables_ranges_are_enforced():
         TrainConfig(budget=0)
     with pytest.raises(ValueError, match="max_seconds -60.0 must be at least 0"):
         train_config("--max-minutes", "-1")
+    with pytest.raises(ValueError, match="method 'exact' is not one of"):
+        TrainConfig(method="exact")  # not differentiable
 
 
 @pytest.mark.parametrize("table", ["train", "render"])

@@ -131,10 +131,10 @@ class TrainConfig:
                                              "footprints (more than 0)", 0)
 
     def __post_init__(self) -> None:
-        if self.method not in DIFFERENTIABLE_METHODS:
-            raise ValueError(f"train: method '{self.method}' is not one of {DIFFERENTIABLE_METHODS}")
-        for entry in TRAIN_OPTIONS.values():
+        for entry in TRAIN_OPTIONS.values():  # the table's choices and ranges
             value, s = getattr(self, entry.field), entry.setting
+            if s.choices and value not in s.choices:
+                raise ValueError(f"train: {entry.field} '{value}' is not one of {s.choices}")
             if value is None or s.size > 1 or s.choices:
                 continue
             low, high = (entry.field_value(bound) for bound in (s.minimum, s.maximum))
