@@ -254,11 +254,16 @@ NB_MODULE(_core, m) {
         .VEC3_PROPERTY(Material, emission)
         .def_rw("alpha", &Material::alpha);
 
-    nb::enum_<LightKind>(m, "LightKind")
-        .value("point", LightKind::point).value("spot", LightKind::spot).value("sun", LightKind::sun).value("area", LightKind::area);
-    nb::enum_<AreaShape>(m, "AreaShape")
-        .value("square", AreaShape::square).value("rectangle", AreaShape::rectangle)
-        .value("disk", AreaShape::disk).value("ellipse", AreaShape::ellipse);
+    // Each enum from its members' list (SPLATRAY_METHODS and the like), so that a new member needs no edit here.
+#define SPLATRAY_BIND_ENUM(Enum, name, MEMBERS) \
+    {                                            \
+        using Bound = Enum;                      \
+        nb::enum_<Bound> bound(m, name);         \
+        MEMBERS(SPLATRAY_BIND_MEMBER)            \
+    }
+#define SPLATRAY_BIND_MEMBER(member) bound.value(#member, Bound::member);
+    SPLATRAY_BIND_ENUM(LightKind, "LightKind", SPLATRAY_LIGHT_KINDS)
+    SPLATRAY_BIND_ENUM(AreaShape, "AreaShape", SPLATRAY_AREA_SHAPES)
     nb::class_<Light>(m, "Light")
         .def(nb::init<>())
         .def_rw("kind", &Light::kind)
@@ -277,10 +282,10 @@ NB_MODULE(_core, m) {
         .def_rw("size_v", &Light::size_v);
 #undef VEC3_PROPERTY
 
-    nb::enum_<Method>(m, "Method")
-        .value("kbuffer", Method::kbuffer).value("exact", Method::exact).value("stochastic", Method::stochastic)
-        .value("volume", Method::volume);
-    nb::enum_<ShView>(m, "ShView").value("ray", ShView::ray).value("center", ShView::center);
+    SPLATRAY_BIND_ENUM(Method, "Method", SPLATRAY_METHODS)
+    SPLATRAY_BIND_ENUM(ShView, "ShView", SPLATRAY_SH_VIEWS)
+#undef SPLATRAY_BIND_MEMBER
+#undef SPLATRAY_BIND_ENUM
 
     nb::class_<RenderSettings> settings(m, "RenderSettings");
     settings.def(nb::init<>());

@@ -5,8 +5,12 @@
 
 namespace splatray {
 
-enum class Method { kbuffer, exact, stochastic, volume };
-enum class ShView { ray, center };
+// The enums' members, each declared once: the bindings name them from these lists (SPLATRAY_BIND_ENUM).
+#define SPLATRAY_METHODS(X) X(kbuffer) X(exact) X(stochastic) X(volume)
+#define SPLATRAY_SH_VIEWS(X) X(ray) X(center)
+#define SPLATRAY_ENUM_MEMBER(name) name,
+enum class Method { SPLATRAY_METHODS(SPLATRAY_ENUM_MEMBER) };
+enum class ShView { SPLATRAY_SH_VIEWS(SPLATRAY_ENUM_MEMBER) };
 
 constexpr double kUnbounded = std::numeric_limits<double>::infinity();
 

@@ -8,8 +8,13 @@
 
 namespace splatray {
 
-enum class LightKind { point, spot, sun, area };
-enum class AreaShape { square, rectangle, disk, ellipse };
+// Each enum's members once, as render/settings.h's: the bindings name them from these lists.
+#define SPLATRAY_LIGHT_KINDS(X) X(point) X(spot) X(sun) X(area)
+#define SPLATRAY_AREA_SHAPES(X) X(square) X(rectangle) X(disk) X(ellipse)
+#define SPLATRAY_LIGHT_ENUM_MEMBER(name) name,
+enum class LightKind { SPLATRAY_LIGHT_KINDS(SPLATRAY_LIGHT_ENUM_MEMBER) };
+enum class AreaShape { SPLATRAY_AREA_SHAPES(SPLATRAY_LIGHT_ENUM_MEMBER) };
+#undef SPLATRAY_LIGHT_ENUM_MEMBER
 
 struct Light {
     LightKind kind = LightKind::point;
