@@ -29,11 +29,14 @@ from splatray.metrics import psnr
 NAME = "bench_hot_path"
 THREADS = 2
 RENDER_RUNS, QUICK_RENDER_RUNS = 5, 1
-# name: (file under the benchmark data, width, height, quick width, quick height)
+# name: (file under the benchmark data, width, height, quick width, quick height, camera): the camera frames the
+# cloud (Camera.framing along VIEW) unless it is bench_render_seal's, whose view of the seal crosses twice as many
+# Gaussians per ray.
 SCENES = {
-    "seal": ("splats/seal.splat", 512, 512, 128, 128),
-    "donut": ("splats/donut.ply", 512, 512, 128, 128),
-    "guitar (real capture)": ("splats/guitar.decoded.ply", 1920, 1080, 480, 270),
+    "seal": ("splats/seal.splat", 512, 512, 128, 128, "framing"),
+    "seal, bench_render_seal's view": ("splats/seal.splat", 512, 512, 128, 128, "bench_render_seal"),
+    "donut": ("splats/donut.ply", 512, 512, 128, 128, "framing"),
+    "guitar (real capture)": ("splats/guitar.decoded.ply", 1920, 1080, 480, 270, "framing"),
 }
 TRAIN_STEPS, QUICK_TRAIN_STEPS = 600, 30
 TRAIN_RUNS = 2
@@ -43,12 +46,16 @@ VIEW = {"view_direction": (0.0, 0.35, 1.0), "up": (0.0, -1.0, 0.0), "fov_x_deg":
 def scene_camera(spec: str):
     """The cloud (as its composite) and camera of `spec`, "name|quick" with quick 0 or 1."""
     name, quick = spec.split("|")
-    path, width, height, quick_width, quick_height = SCENES[name]
+    path, width, height, quick_width, quick_height, view = SCENES[name]
     if quick == "1":
         width, height = quick_width, quick_height
     cloud = sr.load(common.data_path(path))
     scene = sr.Scene()
     scene.add_cloud(cloud, color_space="linear")
+    if view == "bench_render_seal":
+        import bench_render_seal
+
+        return scene, bench_render_seal.seal_camera(width)
     return scene, sr.Camera.framing(np.asarray(cloud.means), width, height, **VIEW)
 
 
@@ -121,7 +128,7 @@ def chart(rows: list[dict], training: dict, path) -> None:
     left.bar(x - 0.2, [r["baseline_ns"] for r in rows], 0.4, label="baseline")
     left.bar(x + 0.2, [r["this_ns"] for r in rows], 0.4, label="this code")
     left.axhline(40, color="k", linestyle="--", linewidth=1, label="issue 29's floor (40 ns)")
-    left.set_xticks(x, [f"{r['scene']}\n{r['size']}" for r in rows])
+    left.set_xticks(x, [f"{r['scene']}\n{r['size']}".replace(", ", "\n") for r in rows], fontsize=8)
     left.set_ylabel("ns per composited Gaussian per core")
     left.legend()
     right.bar([0, 1], [training["baseline_cpu_seconds"], training["this_cpu_seconds"]], color=["C0", "C1"])

@@ -41,6 +41,15 @@ SPLATRAY_SIMD_CLONES void rank_peaks(const int32_t* peaks, uint32_t n, uint32_t*
     }
 }
 
+void insertion_sort(std::vector<GaussianHit>::iterator begin, std::vector<GaussianHit>::iterator end) {
+    for (auto i = begin; i != end; ++i) {
+        const GaussianHit hit = *i;
+        auto j = i;
+        for (; j != begin && precedes(hit, *(j - 1)); --j) *j = *(j - 1);
+        *j = hit;
+    }
+}
+
 // The sorts' work space, one per thread (a k-buffer lives for one pass of one ray: its own would be allocated
 // for every ray).
 struct SortSpace {
@@ -76,8 +85,19 @@ void sort_by_rank(GaussianHit* hits, uint32_t n) {
 class KBuffer final : public HitCollector {
 public:
     KBuffer(int k, float transmittance_min) : k_(size_t(std::max(k, 1))), transmittance_min_(transmittance_min) {
+        // The storage of an earlier ray of this thread: reserving 2k hits afresh for each ray cost a malloc and a
+        // free per ray (6% of a 1080p render of the guitar, whose rays composite two or three Gaussians).
+        std::vector<std::vector<GaussianHit>>& pool = storage_pool();
+        if (!pool.empty()) {
+            hits_ = std::move(pool.back());
+            pool.pop_back();
+        }
+        hits_.clear();
         hits_.reserve(2 * k_);
     }
+    ~KBuffer() override { storage_pool().push_back(std::move(hits_)); }
+    KBuffer(const KBuffer&) = delete;
+    KBuffer& operator=(const KBuffer&) = delete;
 
     void begin_pass(float transmittance) {
         hits_.clear();
@@ -125,6 +145,12 @@ public:
 private:
     static constexpr float kNoCut = std::numeric_limits<float>::infinity();
 
+    // Hit storage that rays of this thread have returned (a stack: k-buffers may nest).
+    static std::vector<std::vector<GaussianHit>>& storage_pool() {
+        thread_local std::vector<std::vector<GaussianHit>> pool;
+        return pool;
+    }
+
     // The peak of the hit at which the transmittance through the hits kept falls under the minimum (dropping
     // the hits behind it), or kNoCut.
     float find_cut() {
@@ -146,17 +172,20 @@ private:
     // Sorts the hits, merging those of an earlier sort (a cut's scan) with the new ones. A pass's few dozen hits
     // arrive from Embree far from sorted (on the seal 26 new hits a sort, 17 places from their spot on average):
     // an insertion sort's shifts, or a quicksort's partitions, mispredict on every other compare (a fifth of a
-    // seal render), where ranking them (rank_hits) is branch-free and vectorises. Beyond kRankSortMax hits (a
-    // pass of the default k = 256 holds up to 512) its quadratic cost would take over.
+    // seal render), where ranking them (sort_by_rank) is branch-free and vectorises. A handful of hits is
+    // quicker to insert than to rank; beyond kRankSortMax (a pass of the default k = 256 holds up to 512) the
+    // ranks' quadratic cost would take over.
     void sort_hits() {
-        constexpr size_t kRankSortMax = 128;
+        constexpr size_t kInsertionSortMax = 8, kRankSortMax = 128;
         const size_t n = hits_.size(), fresh = n - sorted_;
         if (fresh == 0) return;
         const auto tail = hits_.begin() + std::ptrdiff_t(sorted_);
         if (fresh > kRankSortMax)
             std::sort(tail, hits_.end(), Precedes());
-        else
+        else if (fresh > kInsertionSortMax)
             sort_by_rank(&*tail, uint32_t(fresh));
+        else
+            insertion_sort(tail, hits_.end());
         if (sorted_ > 0) {
             SortSpace& work = SortSpace::of_thread(n);
             std::merge(hits_.begin(), tail, tail, hits_.end(), work.sorted.begin(), Precedes());
