@@ -14,9 +14,9 @@ LAUNCHER = PROJECT / "native" / "splatray" / "blender.py"
 
 
 def launcher_command(*args) -> list[str]:
-    """The launcher from this checkout (the installed splatray package may predate it)."""
-    return [sys.executable, "-c", "import runpy, sys; sys.argv[0] = 'splatray.blender'; "
-            f"runpy.run_path({str(LAUNCHER)!r}, run_name='__main__')", *args]
+    """`python -m splatray.blender ARGS` as users run it (runpy imports the splatray package, and with it the engine,
+    before the launcher: under bpy 5.3 that order once broke it), with this checkout's add-on."""
+    return ["env", f"SPLATRAY_ADDON={PROJECT}", sys.executable, "-m", "splatray.blender", *args]
 
 
 def test_parse_frames(addon):
