@@ -52,12 +52,20 @@ def _inside_blender_scripts(entry: str) -> bool:
     return "scripts" in parts and "bpy" in parts[:parts.index("scripts")]
 
 
-def _farm(root: str):
-    if "bpy" not in sys.modules:
-        # A LocalCluster's worker, spawned by a client that imported bpy, inherits its sys.path, where Blender's
-        # scripts/modules folder (bpy's Python half) shadows the bpy module itself.
+def import_bpy(on_bpy_thread: bool = False) -> None:
+    """Imports bpy (before the engine: see the module's doc), also in a process spawned by one that imported it: it
+    inherits that one's sys.path, where Blender's scripts/modules folder (bpy's Python half) shadows the bpy
+    module itself. on_bpy_thread: on the thread that makes a worker's bpy calls (one imported on another thread
+    crashes the worker at its first render, measured under bpy 5.3)."""
+    if on_bpy_thread:
+        _BPY_THREAD.submit(import_bpy).result()
+    elif "bpy" not in sys.modules:
         sys.path[:] = [entry for entry in sys.path if not _inside_blender_scripts(entry)]
         importlib.import_module("bpy")
+
+
+def _farm(root: str):
+    import_bpy()
     from splatray.blender import load_addon
     package = load_addon(Path(root))
     return importlib.import_module(f"{package.__name__}.addon.farm")
