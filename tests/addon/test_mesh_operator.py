@@ -12,6 +12,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "native"))
 from mesh_fixtures import flat_cloud, sphere_points  # noqa: E402
 
+from addon_helpers import render_layers  # noqa: E402
+
 COLOUR = np.array([200, 90, 40]) / 255
 
 
@@ -33,7 +35,11 @@ def mean_colour(image) -> np.ndarray:
     return pixels.reshape(-1, 4)[:, :3].mean(0)
 
 
-def test_the_glb_imports_with_its_uvs_and_texture(bpy_scene, sphere, tmp_path):
+def srgb_decode(value):
+    return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
+
+
+def test_the_glb_imports_with_its_uvs_and_texture_and_cycles_renders_it(bpy_scene, sphere, tmp_path):
     import bpy
     from splatray.meshing import MeshSettings, mesh_cloud, save_mesh
     mesh = mesh_cloud(sphere, MeshSettings(resolution=32, views=8, triangles=500, texture=64))
@@ -46,6 +52,25 @@ def test_the_glb_imports_with_its_uvs_and_texture(bpy_scene, sphere, tmp_path):
     # A byte image's pixels are its file's values: the sphere's one colour, sRGB-encoded, as Blender reads them.
     assert image.colorspace_settings.name == "sRGB"
     np.testing.assert_allclose(mean_colour(image), COLOUR, atol=0.01)
+
+    # Cycles, the imported material as it is, under a white world of strength 1: a convex diffuse surface (glTF's
+    # roughness 1, metallic 0) then shines its base colour, plus the few percent of Principled's specular layer.
+    world = bpy.data.worlds.new("white")
+    bpy_scene.world = world
+    background = world.node_tree.nodes["Background"]
+    background.inputs["Color"].default_value = (1, 1, 1, 1)
+    background.inputs["Strength"].default_value = 1.0
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    bpy_scene.collection.objects.link(camera)
+    bpy_scene.camera = camera
+    camera.location, camera.rotation_euler = (0, -4, 0), (np.pi / 2, 0, 0)  # looking along +y at the sphere
+    bpy_scene.render.resolution_x = bpy_scene.render.resolution_y = 24
+    bpy_scene.render.engine = "CYCLES"
+    bpy_scene.cycles.device, bpy_scene.cycles.samples, bpy_scene.cycles.use_denoising = "CPU", 16, False
+    combined = render_layers(bpy, bpy_scene, tmp_path / "cycles.exr")["Combined"]
+    centre = combined[9:15, 9:15].reshape(-1, 4).mean(0)
+    assert centre[3] == pytest.approx(1.0) and combined[0, 0, 3] == 0  # the sphere, and the empty corner
+    np.testing.assert_allclose(centre[:3], srgb_decode(COLOUR), atol=0.03)
 
 
 def test_the_operator_makes_a_textured_mesh_and_keeps_the_cloud(bpy_scene, addon, sphere):
