@@ -112,8 +112,6 @@ def main() -> int:
     parser.add_argument("--resolution", type=int, help="voxels along the longest side (default MeshSettings')")
     parser.add_argument("--views", type=int, help="depth views (default MeshSettings')")
     parser.add_argument("--truncation", type=float, help="the TSDF's band in voxels (default MeshSettings')")
-    parser.add_argument("--surface", choices=("depth", "density"), help="(a) depth fusion or (b) a density level set")
-    parser.add_argument("--density-level", type=float, help="(b)'s level (default MeshSettings')")
     args = parser.parse_args()
     out = output_folder(args)
     data = data_path("lego_200")
@@ -121,7 +119,7 @@ def main() -> int:
     cloud_path = args.cloud or train(data, work / "lego", args.train_minutes)
     cloud = sr.load(cloud_path)
     settings = MeshSettings(resolution=64, triangles=20_000, texture=512) if args.quick else MeshSettings()
-    settings = replace(settings, **{k: getattr(args, k) for k in ("resolution", "views", "truncation", "surface", "density_level")
+    settings = replace(settings, **{k: getattr(args, k) for k in ("resolution", "views", "truncation")
                                   if getattr(args, k)})
     load = cpu_load()
 

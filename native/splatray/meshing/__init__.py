@@ -44,8 +44,6 @@ class MeshSettings:
     padding: int = 4
     min_component: float = 0.05
     method: str = "kbuffer"
-    surface: str = "depth"
-    density_level: float = 0.15
 
     def __post_init__(self) -> None:
         if self.voxel is not None and not (np.isfinite(self.voxel) and self.voxel > 0):
@@ -62,7 +60,5 @@ class MeshSettings:
             raise ValueError(f"mesh: texture {self.texture} must be in [16, {MAX_TEXTURE}] texels")
         if not 0 <= self.padding <= 64:
             raise ValueError(f"mesh: padding {self.padding} must be in [0, 64] texels")
-        if self.surface not in ("depth", "density"):
-            raise ValueError(f"mesh: surface {self.surface!r} must be 'depth' or 'density'")
         if not 0 <= self.min_component <= 1:
             raise ValueError(f"mesh: min_component {self.min_component} must be in [0, 1]")

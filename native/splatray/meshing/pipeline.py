@@ -42,15 +42,11 @@ def mesh_cloud(cloud, settings: MeshSettings = MeshSettings(), color_space: str 
         return render(scene, camera, method=settings.method, outputs=outputs, progress=lambda _: report.poll())
 
     grid = surface.fusion_grid(cloud, settings.voxel, settings.resolution)
-    if settings.surface == "density":
-        report("surface", 0.0)
-        welded = surface.density_surface(cloud, grid, settings.density_level, settings.min_component)
-    else:
-        tsdf, weight = surface.fuse(cloud, color_space, grid, settings.views, settings.truncation, render_with,
-                                    report.stage("views"))
-        report("surface", 0.0)
-        welded = surface.extract(tsdf, weight, grid, settings.min_component)
-        del tsdf, weight
+    tsdf, weight = surface.fuse(cloud, color_space, grid, settings.views, settings.truncation, render_with,
+                                report.stage("views"))
+    report("surface", 0.0)
+    welded = surface.extract(tsdf, weight, grid, settings.min_component)
+    del tsdf, weight
     report("decimate", 0.0)
     if len(welded.faces) > settings.triangles:
         points, faces = fast_simplification.simplify(welded.vertices, welded.faces,

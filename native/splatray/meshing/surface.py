@@ -7,16 +7,14 @@ import math
 
 import numpy as np
 import trimesh
-from scipy.ndimage import binary_fill_holes, gaussian_filter, minimum_filter
+from scipy.ndimage import minimum_filter
 from skimage.measure import marching_cubes
 
 from ..camera import Camera
 from ..scene import Scene
-from ..transform import quaternions_to_matrices
 
 VIEW_FOV_DEG = 40.0
-DEPTH_JUMP_VOXELS = 3.0
-DENSITY_SAMPLES = 32
+DEPTH_JUMP_VOXELS = 3.0  # a pixel this much deeper than one of its 8 neighbours lies at a depth edge
 
 
 class Grid:
@@ -95,18 +93,14 @@ def integrate(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, camera: Camera, 
 
 
 def extract(tsdf: np.ndarray, weight: np.ndarray, grid: Grid, min_component: float) -> trimesh.Trimesh:
-    """Marching cubes at the TSDF's zero; a voxel no view saw counts as inside (it may be matter)."""
-    return zero_surface(np.where(weight > 0, -tsdf, 1.0), grid, min_component)
-
-
-def zero_surface(inside: np.ndarray, grid: Grid, min_component: float) -> trimesh.Trimesh:
-    """Marching cubes at the zero of a field positive inside, negative outside. Components whose area is under
-    `min_component` of the largest one's are dropped."""
-    field = np.pad(inside, 1, constant_values=-1.0)  # closes a surface that reaches the grid's side
+    """Marching cubes at the TSDF's zero; a voxel no view saw counts as inside (it may be matter). Components whose
+    area is under `min_component` of the largest one's are dropped."""
+    field = np.where(weight > 0, tsdf, -1.0)
+    field = np.pad(field, 1, constant_values=1.0)  # closes a surface that reaches the grid's side
     if not (field.min() < 0 < field.max()):
         raise ValueError(f"mesh: no surface at voxel size {grid.voxel:.4g}: every voxel is "
-                         f"{'empty' if field.max() <= 0 else 'inside'}")
-    vertices, faces, _, _ = marching_cubes(field, level=0.0, spacing=(grid.voxel,) * 3, allow_degenerate=False)
+                         f"{'empty' if field.min() >= 0 else 'inside'}")
+    vertices, faces, _, _ = marching_cubes(-field, level=0.0, spacing=(grid.voxel,) * 3, allow_degenerate=False)
     faces = faces[:, ::-1]  # scikit-image winds them inward for a field that is positive inside
     vertices += grid.origin - grid.voxel  # the pad moved the grid by one voxel
     mesh = trimesh.Trimesh(vertices, faces, process=False)
@@ -115,34 +109,6 @@ def zero_surface(inside: np.ndarray, grid: Grid, min_component: float) -> trimes
         areas = np.array([piece.area for piece in pieces])
         mesh = trimesh.util.concatenate([p for p, a in zip(pieces, areas) if a >= min_component * areas.max()])
     return mesh
-
-
-def density(cloud, grid: Grid, samples: int = DENSITY_SAMPLES, seed: int = 0) -> np.ndarray:
-    """The Gaussians' density, sum of opacity * exp(-d^T S^-1 d / 2), averaged over each voxel (a histogram of
-    `samples` points drawn from each Gaussian, weighted by its integral), then blurred by half a voxel: sampled
-    at voxel centres instead, sheets thinner than a voxel would fall between them."""
-    rng = np.random.default_rng(seed)
-    n = len(cloud)
-    rotations = quaternions_to_matrices(cloud.rotations)  # (n,3,3)
-    flat = np.sort(cloud.scales, axis=1)
-    weights = cloud.opacities * np.pi * flat[:, 1] * flat[:, 2] / samples
-    field = np.zeros(grid.shape, np.float64)
-    edges = [grid.origin[k] - grid.voxel / 2 + grid.voxel * np.arange(grid.shape[k] + 1) for k in range(3)]
-    for begin in range(0, n, 1 << 16):
-        end = min(begin + (1 << 16), n)
-        z = rng.standard_normal((end - begin, samples, 3)) * cloud.scales[begin:end, None, :]
-        points = cloud.means[begin:end, None, :] + np.einsum("nij,nsj->nsi", rotations[begin:end], z)
-        field += np.histogramdd(points.reshape(-1, 3), bins=edges,
-                                weights=np.repeat(weights[begin:end], samples))[0]
-    return gaussian_filter(field / grid.voxel ** 2, 0.5).astype(np.float32)
-
-
-def density_surface(cloud, grid: Grid, level: float, min_component: float) -> trimesh.Trimesh:
-    """The level set of the density, its inside filled (a sheet's level set is a shell of two faces; the space
-    that no path from outside reaches is matter)."""
-    field = density(cloud, grid)
-    solid = binary_fill_holes(field > level)
-    return zero_surface(np.where(solid & (field <= level), 0.5 * level, field - level), grid, min_component)
 
 
 def fuse(cloud, color_space: str, grid: Grid, views: int, truncation_voxels: float, render,
@@ -155,11 +121,11 @@ def fuse(cloud, color_space: str, grid: Grid, views: int, truncation_voxels: flo
     cameras = view_cameras(grid, views)
     for i, camera in enumerate(cameras):
         depth = render(scene, camera, outputs=("median_depth",)).median_depth
-        # Each voxel reads its nearest pixel: an empty one beside a silhouette, whose ray just missed the surface
-        # that crosses the voxel, would carve it away. Such pixels say nothing (NaN); views where the voxel lies
-        # well clear of the silhouette carve it if it is empty.
+        # Each voxel reads its nearest pixel: one on the far side of a depth edge (empty beside a silhouette, or
+        # on a surface behind another part), whose ray just missed the surface that crosses the voxel, would carve
+        # it away. Such pixels say nothing (NaN); views where the voxel lies well clear of the edge carve it if it
+        # is empty (docs/meshing.md: on lego, silhouette IoU 0.953 against 0.940 with empty pixels alone).
         depth[depth > minimum_filter(depth, size=3) + DEPTH_JUMP_VOXELS * grid.voxel] = np.nan
         integrate(tsdf, weight, grid, camera, depth, truncation_voxels)
         progress((i + 1) / len(cameras))
     return tsdf, weight
-

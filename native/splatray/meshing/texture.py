@@ -119,18 +119,6 @@ def nearest_triangles(texels, triangles, weights, outside):
     return texels[chosen], triangles[chosen], weights[chosen]
 
 
-def trace(scene, origins, directions, length: float, output: str, render) -> np.ndarray:
-    """The engine's `output` for each ray (origins, directions (n,3)) over [0, length]: (n, channels)."""
-    width = 1024  # the rays as an image of this width: the engine traces its pixels in 4 x 2 packets, in tiles
-    rows = -(-len(origins) // width)
-    pad = rows * width - len(origins)
-    origins = np.concatenate([origins, np.repeat(origins[-1:], pad, 0)])
-    directions = np.concatenate([directions, np.repeat(directions[-1:], pad, 0)])
-    camera = Camera.from_rays(origins.reshape(rows, width, 3), directions.reshape(rows, width, 3), 0.0, length)
-    values = getattr(render(scene, camera, outputs=(output,)), output)
-    return values.reshape(rows * width, -1)[: len(origins) - pad]
-
-
 def bake(cloud, color_space: str, vertices, normals, faces, uvs, size: int, voxel: float, render, progress):
     """The (size, size, 3) uint8 sRGB texture: what the splats show at each texel's point of the surface."""
     scene = Scene()
@@ -154,7 +142,14 @@ def bake(cloud, color_space: str, vertices, normals, faces, uvs, size: int, voxe
                                 vertices[tri[flat, 2]] - vertices[tri[flat, 0]])
         normal[np.linalg.norm(normal, axis=1) < 1e-12] = (0.0, 0.0, 1.0)
         normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-        rgba = trace(scene, points + outside * normal, -normal, outside + inside, "rgba", render)
+        width = 1024  # the rays as an image of this width: the engine traces its pixels in 4 x 2 packets, in tiles
+        rows = -(-len(points) // width)
+        pad = rows * width - len(points)
+        origins = np.concatenate([points + outside * normal, np.repeat(points[-1:] + outside * normal[-1:], pad, 0)])
+        directions = np.concatenate([-normal, np.repeat(-normal[-1:], pad, 0)])
+        camera = Camera.from_rays(origins.reshape(rows, width, 3), directions.reshape(rows, width, 3), 0.0,
+                                  outside + inside)
+        rgba = render(scene, camera, outputs=("rgba",)).rgba.reshape(-1, 4)[: len(points)]
         seen = rgba[:, 3] >= MIN_ALPHA
         index = texels[begin:end][seen]
         colour[index] = rgba[seen, :3] / rgba[seen, 3:]
