@@ -9,7 +9,9 @@ a material without nodes linked) falls back to the material's viewport colour, m
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import os
+import tempfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,7 +175,7 @@ class ShaderReader:
                 and source.image is not None:
             path = image_file(source.image)
             if path is None:
-                self.note(f"image '{source.image.name}' (packed or generated) not supported")
+                self.note(f"image '{source.image.name}' (generated, or missing) not supported")
             else:
                 values["base_color_texture"] = path
         else:
@@ -240,9 +242,29 @@ def uses_nodes(datablock) -> bool:
     return bpy.app.version >= (5, 0, 0) or bool(getattr(datablock, "use_nodes", True))
 
 
+# The suffix a packed image's bytes are written under (the engine's reader goes by it), by Blender's file_format.
+_PACKED_SUFFIXES = {"PNG": ".png", "JPEG": ".jpg", "OPEN_EXR": ".exr", "OPEN_EXR_MULTILAYER": ".exr",
+                    "TARGA": ".tga", "TARGA_RAW": ".tga", "BMP": ".bmp", "TIFF": ".tif", "HDR": ".hdr",
+                    "WEBP": ".webp"}
+
+
 def image_file(image):
-    """The path of an image datablock's file, or None when it is packed, generated or missing."""
-    if image.packed_file is not None or image.source != "FILE":
+    """The path of an image datablock's file, or None when it is generated or missing. A packed image (a .glb's,
+    the Splats to Mesh operator's) has its file's bytes written once to a cache folder, named by their hash."""
+    if image.source != "FILE":
         return None
+    if image.packed_file is not None:
+        suffix = _PACKED_SUFFIXES.get(image.file_format)
+        return None if suffix is None else _packed_file(bytes(image.packed_file.data), suffix)
     path = bpy.path.abspath(image.filepath, library=image.library)
     return path if os.path.isfile(path) else None
+
+
+def _packed_file(data: bytes, suffix: str) -> str:
+    from splatray.io.files import write_atomically
+    folder = os.path.join(tempfile.gettempdir(), "splatray-packed-images")
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, hashlib.sha256(data).hexdigest() + suffix)
+    if not os.path.isfile(path):
+        write_atomically(path, lambda stream: stream.write(data))
+    return path

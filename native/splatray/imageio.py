@@ -14,6 +14,21 @@ LINEAR_FORMATS = (".exr",)
 DISPLAY_FORMATS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
+def srgb_to_linear(values: np.ndarray) -> np.ndarray:
+    """The sRGB transfer curve (IEC 61966-2-1) undone. In numpy, not OpenImageIO's colorconvert: inside Blender 5.3
+    that reads Blender's OCIO config, which its OpenColorIO cannot load, and returns an empty image."""
+    values = np.asarray(values, np.float32)
+    return np.where(values <= 0.04045, values / 12.92, ((np.maximum(values, 0) + 0.055) / 1.055) ** 2.4) \
+        .astype(np.float32)
+
+
+def linear_to_srgb(values: np.ndarray) -> np.ndarray:
+    """The sRGB transfer curve (IEC 61966-2-1), for values in [0, 1] (see srgb_to_linear)."""
+    values = np.asarray(values, np.float32)
+    return np.where(values <= 0.0031308, 12.92 * values, 1.055 * np.maximum(values, 0) ** (1 / 2.4) - 0.055) \
+        .astype(np.float32)
+
+
 def write_image(path, rgba: np.ndarray, depth: np.ndarray | None = None) -> None:
     """Writes a premultiplied linear RGBA image (and, for EXR, its depth as Z), atomically.
 

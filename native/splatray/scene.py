@@ -10,6 +10,7 @@ import numpy as np
 
 from . import _core
 from .cloud import GaussianCloud
+from .imageio import srgb_to_linear
 
 # A cloud's colour space (docs/rendering_model.md, Colour): "srgb", display-referred as 3DGS trains on photos (a
 # ray's composite of its Gaussians is sRGB-decoded into the light transport), or "linear", trained on linear data.
@@ -57,9 +58,16 @@ def read_texture(path) -> np.ndarray:
     stored = image.nativespec()
     integer = stored.format.basetype in (oiio.UINT8, oiio.UINT16, oiio.INT8, oiio.INT16)
     colorspace = stored.get_string_attribute("oiio:ColorSpace", "").lower()
+    pixels = np.ascontiguousarray(image.get_pixels(oiio.FLOAT), dtype=np.float32).reshape(
+        stored.height, stored.width, -1)
     if integer and "linear" not in colorspace:
-        image = oiio.ImageBufAlgo.colorconvert(image, "sRGB", "linear")
-    return np.ascontiguousarray(image.get_pixels(oiio.FLOAT), dtype=np.float32)
+        # OpenImageIO premultiplies on reading; the curve applies to the straight colour, alpha is not encoded.
+        alpha = stored.alpha_channel
+        colour = [c for c in range(pixels.shape[-1]) if c != alpha]
+        weight = pixels[..., alpha:alpha + 1] if alpha >= 0 else np.ones_like(pixels[..., :1])
+        straight = np.divide(pixels[..., colour], weight, out=np.zeros_like(pixels[..., colour]), where=weight > 0)
+        pixels[..., colour] = srgb_to_linear(straight) * weight
+    return pixels
 
 
 @dataclass

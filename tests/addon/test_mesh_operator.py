@@ -39,7 +39,7 @@ def srgb_decode(value):
     return np.where(value <= 0.04045, value / 12.92, ((value + 0.055) / 1.055) ** 2.4)
 
 
-def test_the_glb_imports_with_its_uvs_and_texture_and_cycles_renders_it(bpy_scene, sphere, tmp_path):
+def test_the_glb_imports_with_its_uvs_and_texture_and_cycles_and_splatray_render_it(bpy_scene, sphere, tmp_path):
     import bpy
     from splatray.meshing import MeshSettings, mesh_cloud, save_mesh
     mesh = mesh_cloud(sphere, MeshSettings(resolution=32, views=8, triangles=500, texture=64))
@@ -53,8 +53,9 @@ def test_the_glb_imports_with_its_uvs_and_texture_and_cycles_renders_it(bpy_scen
     assert image.colorspace_settings.name == "sRGB"
     np.testing.assert_allclose(mean_colour(image), COLOUR, atol=0.01)
 
-    # Cycles, the imported material as it is, under a white world of strength 1: a convex diffuse surface (glTF's
-    # roughness 1, metallic 0) then shines its base colour, plus the few percent of Principled's specular layer.
+    # Cycles and Splatray, the imported material as it is (its image packed in the .blend), under a white world of
+    # strength 1: a convex diffuse surface (glTF's roughness 1, metallic 0) then shines its base colour, give or
+    # take the few percent of Principled's specular layer.
     world = bpy.data.worlds.new("white")
     bpy_scene.world = world
     background = world.node_tree.nodes["Background"]
@@ -65,12 +66,13 @@ def test_the_glb_imports_with_its_uvs_and_texture_and_cycles_renders_it(bpy_scen
     bpy_scene.camera = camera
     camera.location, camera.rotation_euler = (0, -4, 0), (np.pi / 2, 0, 0)  # looking along +y at the sphere
     bpy_scene.render.resolution_x = bpy_scene.render.resolution_y = 24
-    bpy_scene.render.engine = "CYCLES"
     bpy_scene.cycles.device, bpy_scene.cycles.samples, bpy_scene.cycles.use_denoising = "CPU", 16, False
-    combined = render_layers(bpy, bpy_scene, tmp_path / "cycles.exr")["Combined"]
-    centre = combined[9:15, 9:15].reshape(-1, 4).mean(0)
-    assert centre[3] == pytest.approx(1.0) and combined[0, 0, 3] == 0  # the sphere, and the empty corner
-    np.testing.assert_allclose(centre[:3], srgb_decode(COLOUR), atol=0.03)
+    for engine in ("CYCLES", "SPLATRAY"):
+        bpy_scene.render.engine = engine
+        combined = render_layers(bpy, bpy_scene, tmp_path / f"{engine}.exr")["Combined"]
+        centre = combined[9:15, 9:15].reshape(-1, 4).mean(0)
+        assert centre[3] == pytest.approx(1.0) and combined[0, 0, 3] == 0  # the sphere, and the empty corner
+        np.testing.assert_allclose(centre[:3], srgb_decode(COLOUR), atol=0.03, err_msg=engine)
 
 
 def test_the_operator_makes_a_textured_mesh_and_keeps_the_cloud(bpy_scene, addon, sphere):

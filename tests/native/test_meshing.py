@@ -178,6 +178,16 @@ def test_the_texture_shows_the_patch_colours(painted_sphere, tmp_path):
     assert np.abs(texel[away] - PATCH_COLOURS[patch[away]]).max() <= 2 / 255
 
 
+def test_a_linear_cloud_s_texture_is_srgb_encoded():
+    # A linear cloud's composite is scene-referred: the texture, an 8-bit colour image, holds it sRGB-encoded.
+    linear = np.array([0.5, 0.2, 0.05])
+    points, normals, spacing = sphere_points(1500)
+    cloud = flat_cloud(points, normals, spacing, colors=np.tile(linear, (len(points), 1)))
+    mesh = mesh_cloud(cloud, MeshSettings(resolution=32, views=8, triangles=500, texture=64), "linear")
+    encoded = np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * linear ** (1 / 2.4) - 0.055)
+    assert np.abs(mesh.texture / 255 - encoded).max() <= 2 / 255
+
+
 def small_sphere_file(tmp_path, opacity=0.95):
     points, normals, spacing = sphere_points(1500)
     path = tmp_path / "sphere.ply"

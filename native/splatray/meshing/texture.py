@@ -5,12 +5,12 @@ colour, as Blender's bake margin does."""
 from __future__ import annotations
 
 import numpy as np
-import OpenImageIO as oiio
 import xatlas
 from scipy.ndimage import distance_transform_edt
 
 from ..camera import Camera
 from ..cloud import morton_order
+from ..imageio import linear_to_srgb
 from ..scene import Scene
 
 OUTSIDE_VOXELS = 2.0  # a texel's ray starts this far outside the surface ...
@@ -161,6 +161,5 @@ def bake(cloud, color_space: str, vertices, normals, faces, uvs, size: int, voxe
     nearest = distance_transform_edt(~filled.reshape(size, size), return_distances=False, return_indices=True)
     image = colour.reshape(size, size, 3)[nearest[0], nearest[1]]
     if color_space == "linear":
-        image = oiio.ImageBufAlgo.colorconvert(oiio.ImageBuf(np.ascontiguousarray(image)), "linear", "sRGB") \
-            .get_pixels(oiio.FLOAT)
+        image = linear_to_srgb(np.clip(image, 0, 1))
     return np.clip(np.round(np.clip(image, 0, 1) * 255), 0, 255).astype(np.uint8)
