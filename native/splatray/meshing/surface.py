@@ -14,6 +14,7 @@ from ..camera import Camera
 from ..scene import Scene
 
 VIEW_FOV_DEG = 40.0
+DEPTH_JUMP_VOXELS = 3.0  # a pixel this much deeper than one of its 8 neighbours lies at a depth edge
 
 
 class Grid:
@@ -120,11 +121,11 @@ def fuse(cloud, color_space: str, grid: Grid, views: int, truncation_voxels: flo
     cameras = view_cameras(grid, views)
     for i, camera in enumerate(cameras):
         depth = render(scene, camera, outputs=("median_depth",)).median_depth
-        # Each voxel reads its nearest pixel: an empty one beside a silhouette, whose ray just missed the surface
-        # that crosses the voxel, would carve it away. Such pixels say nothing (NaN); views where the voxel lies
-        # well clear of the silhouette carve it if it is empty.
-        empty = np.isinf(depth)
-        depth[empty & (minimum_filter(depth, size=3) < np.inf)] = np.nan
+        # Each voxel reads its nearest pixel: one on the far side of a depth edge (empty beside a silhouette, or
+        # on a surface behind another part), whose ray just missed the surface that crosses the voxel, would carve
+        # it away. Such pixels say nothing (NaN); views where the voxel lies well clear of the edge carve it if it
+        # is empty (docs/meshing.md: on lego, silhouette IoU 0.953 against 0.940 with empty pixels alone).
+        depth[depth > minimum_filter(depth, size=3) + DEPTH_JUMP_VOXELS * grid.voxel] = np.nan
         integrate(tsdf, weight, grid, camera, depth, truncation_voxels)
         progress((i + 1) / len(cameras))
     return tsdf, weight
