@@ -18,9 +18,9 @@ measures, for that N alone (so that its peak memory is its own):
   and the peak (VmHWM, reset there through /proc/self/clear_refs) after the store and BVH, and after the renders.
   "Beyond the arrays" is (peak - resident with the arrays) / N; the engine's own count (`Scene.memory_bytes`,
   Gaussians and SH, the BVH excluded) beside it.
-Then the time per ray against N: one process builds every size's scene (from the tiled arrays) and renders the fixed view of each in turn,
-a few rounds, so that a machine whose speed drifts (other work on its two cores) slows every N alike; the median of
-each N's rounds is its time.
+Then the time per ray against N: one process builds every size's scene (from the tiled arrays) and renders the
+fixed view of each in turn, a few rounds, so that a machine whose speed drifts (other work on its two cores) slows
+every N alike; the median of each N's rounds is its time, wall and CPU (this process's, both threads).
 
 Why the fixed view isolates the BVH's log N: the picture, and so the Gaussians each ray composites, is identical for
 every N (the run checks the composited counts), while the tree the rays descend grows with N; what changes in the
@@ -36,6 +36,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import resource
 import subprocess
 import sys
 import tempfile
@@ -122,9 +123,17 @@ def reset_peak() -> None:
         f.write("5")
 
 
+def cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 def render_stats(scene: sr.Scene, camera: sr.Camera) -> dict:
+    """One render's wall seconds (the render alone), this process's CPU seconds over the call (all threads: less
+    inflated than wall time by other work on the machine), and its counts."""
+    cpu = cpu_seconds()
     image = sr.render(scene, camera, threads=THREADS, outputs="rgba")
-    return {"seconds": image.stats["seconds"], "rays": int(image.stats["rays"]),
+    return {"seconds": image.stats["seconds"], "cpu_seconds": cpu_seconds() - cpu, "rays": int(image.stats["rays"]),
             "composited": int(image.stats["composited"]), "traversals": int(image.stats["traversals"])}
 
 
@@ -194,7 +203,12 @@ def summary(copies: int, m: dict, runs: list[dict]) -> dict:
     return {
         "copies": copies, **{k: v for k, v in m.items() if k not in ("fixed_view", "overview")},
         "fixed_view_render_seconds": seconds, "fixed_view_runs": [r["seconds"] for r in runs],
+        "fixed_view_cpu_runs": [r["cpu_seconds"] for r in runs],
         "fixed_view_ns_per_ray": 1e9 * seconds / rays,
+        "fixed_view_ns_per_ray_range": [1e9 * min(r["seconds"] for r in runs) / rays,
+                                        1e9 * max(r["seconds"] for r in runs) / rays],
+        "fixed_view_cpu_ns_per_ray": 1e9 * common.median(r["cpu_seconds"] for r in runs) / rays,
+        "fixed_view_cpu_ns_per_ray_min": 1e9 * min(r["cpu_seconds"] for r in runs) / rays,
         "fixed_view_composited_per_ray": runs[0]["composited"] / rays,
         "fixed_view_composited": runs[0]["composited"],
         "fixed_view_traversals_per_ray": runs[0]["traversals"] / rays,
@@ -210,17 +224,25 @@ def summary(copies: int, m: dict, runs: list[dict]) -> dict:
     }
 
 
-def fits(rows: list[dict]) -> dict:
-    """Time per ray of the fixed view against N: t = a + b ln N (least squares), the power law t ~ N^alpha, and the
-    growth from the smallest N to the largest against what c ln N alone would give (ln N_max / ln N_min)."""
-    n = np.array([r["gaussians"] for r in rows], float)
-    t = np.array([r["fixed_view_ns_per_ray"] for r in rows])
+def time_fit(n: np.ndarray, t: np.ndarray, fastest: np.ndarray) -> dict:
+    """t (the medians) = a + b ln N (least squares), the power law t ~ N^alpha, and the growth from the smallest N
+    to the largest, of the medians and of the fastest rounds (the least disturbed by other work)."""
     b, a = np.polyfit(np.log(n), t, 1)
-    alpha = np.polyfit(np.log(n), np.log(t), 1)[0]
+    return {"a": a, "b_per_ln_n": b, "power_law_exponent": np.polyfit(np.log(n), np.log(t), 1)[0],
+            "growth": t[-1] / t[0], "growth_of_fastest": fastest[-1] / fastest[0]}
+
+
+def fits(rows: list[dict]) -> dict:
+    """The fixed view's wall and CPU time per ray against N, the growth c ln N alone would give
+    (ln N_max / ln N_min), and the memory beyond the arrays per added Gaussian (the slope over N)."""
+    n = np.array([r["gaussians"] for r in rows], float)
     memory = np.array([r["peak_after_render"] - r["rss_with_arrays"] for r in rows], float)
-    return {"log_fit_ns": {"a": a, "b_per_ln_n": b}, "power_law_exponent": alpha,
-            "growth": t[-1] / t[0], "pure_log_growth": math.log(n[-1]) / math.log(n[0]),
-            "marginal_bytes_per_gaussian": np.polyfit(n, memory, 1)[0] if len(n) > 1 else float("nan")}
+    column = lambda key: np.array([r[key] for r in rows])  # noqa: E731
+    return {"wall": time_fit(n, column("fixed_view_ns_per_ray"),
+                             np.array([r["fixed_view_ns_per_ray_range"][0] for r in rows])),
+            "cpu": time_fit(n, column("fixed_view_cpu_ns_per_ray"), column("fixed_view_cpu_ns_per_ray_min")),
+            "pure_log_growth": math.log(n[-1]) / math.log(n[0]),
+            "marginal_bytes_per_gaussian": np.polyfit(n, memory, 1)[0]}
 
 
 SAME_WORK = 1e-5  # composited counts this close are the same picture (a handful of Gaussians in millions)
@@ -246,17 +268,19 @@ def floors(rows: list[dict], fit: dict) -> list[dict]:
         {"floor": f"time per ray at a fixed composited count grows no faster than log N "
                   f"({rows[0]['gaussians'] / 1e6:.1f}M to {largest['gaussians'] / 1e6:.1f}M: at most "
                   f"ln N_max / ln N_min = {fit['pure_log_growth']:.3f}x)",
-         "measured": f"{fit['growth']:.3f}x (power-law exponent {fit['power_law_exponent']:.3f}); composited "
-                     f"counts within {composited_spread(rows):.1e} of each other over N",
-         "met": same_work and fit["growth"] <= fit["pure_log_growth"]},
+         "measured": f"wall {fit['wall']['growth']:.3f}x (power-law exponent "
+                     f"{fit['wall']['power_law_exponent']:.3f}); CPU {fit['cpu']['growth']:.3f}x (exponent "
+                     f"{fit['cpu']['power_law_exponent']:.3f}); composited counts within "
+                     f"{composited_spread(rows):.1e} of each other over N",
+         "met": same_work and fit["wall"]["growth"] <= fit["pure_log_growth"]},
     ]
 
 
 # --- output ----------------------------------------------------------------------------------------------
 
-COLUMNS = ["N", "copies", "PLY MB", "load s", "store s", "BVH s", "fixed render s", "ns/ray", "composited/ray",
-           "overview render s", "overview composited/ray", "arrays MB", "peak MB", "B/G beyond arrays",
-           "B/G resident after", "B/G engine"]
+COLUMNS = ["N", "copies", "PLY MB", "load s", "store s", "BVH s", "fixed render s", "ns/ray", "CPU ns/ray",
+           "composited/ray", "overview render s", "overview composited/ray", "arrays MB", "peak MB",
+           "B/G beyond arrays", "B/G resident after", "B/G engine"]
 
 
 def table_row(r: dict) -> dict:
@@ -264,6 +288,7 @@ def table_row(r: dict) -> dict:
     return {"N": r["gaussians"], "copies": r["copies"], "PLY MB": r["file_bytes"] * mb,
             "load s": r["load_seconds"], "store s": r["store_seconds"], "BVH s": r["bvh_seconds"],
             "fixed render s": r["fixed_view_render_seconds"], "ns/ray": r["fixed_view_ns_per_ray"],
+            "CPU ns/ray": r["fixed_view_cpu_ns_per_ray"],
             "composited/ray": r["fixed_view_composited_per_ray"],
             "overview render s": r["overview_render_seconds"],
             "overview composited/ray": r["overview_composited_per_ray"],
@@ -285,17 +310,22 @@ def draw_chart(path: Path, results: dict) -> None:
     grid = fig.add_gridspec(1, 3, wspace=0.3)
 
     ax = fig.add_subplot(grid[0, 0])
-    ax.plot(n, [r["fixed_view_ns_per_ray"] for r in rows], "o-", label="fixed view (same Gaussians per ray)")
     dense = np.geomspace(n[0], n[-1], 50)
-    a, b = fit["log_fit_ns"]["a"], fit["log_fit_ns"]["b_per_ln_n"]
-    ax.plot(dense, a + b * np.log(dense), "k--", lw=1, label=f"fit {a:.0f} + {b:.1f} ln N ns")
-    t0 = rows[0]["fixed_view_ns_per_ray"]
-    ax.plot(dense, t0 * np.log(dense) / np.log(n[0]), ":", color="tab:red", lw=1,
-            label="c ln N through the first point (the floor)")
+    wall = np.array([r["fixed_view_ns_per_ray"] for r in rows])
+    spread = np.abs(np.array([r["fixed_view_ns_per_ray_range"] for r in rows]).T - wall)
+    for key, values, label, color in (("wall", wall, "wall time (median, min-max bars)", "tab:blue"),
+                                      ("cpu", np.array([r["fixed_view_cpu_ns_per_ray"] for r in rows]),
+                                       "CPU time, both threads (median)", "tab:green")):
+        a, b = fit[key]["a"], fit[key]["b_per_ln_n"]
+        ax.errorbar(n, values, yerr=spread if key == "wall" else None, fmt="o-", color=color, capsize=3,
+                    label=label)
+        ax.plot(dense, a + b * np.log(dense), "--", color=color, lw=1, label=f"fit {a:.0f} + {b:.1f} ln N ns")
+        ax.plot(dense, values[0] * np.log(dense) / np.log(n[0]), ":", color=color, lw=1,
+                label="c ln N through the first point (the floor)")
     ax.set_xscale("log")
     ax.set_ylim(bottom=0)
     ax.set_xlabel("Gaussians N (log scale)")
-    ax.set_ylabel(f"render ns per ray ({THREADS} threads, median)")
+    ax.set_ylabel(f"render ns per ray ({THREADS} threads)")
     ax.set_title(f"fixed view, {results['width']}x{results['height']}, "
                  f"{rows[0]['fixed_view_composited_per_ray']:.1f} composited per ray", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
@@ -334,6 +364,7 @@ def draw_chart(path: Path, results: dict) -> None:
 
 def write_markdown(path: Path, results: dict, text_tables: dict[str, str]) -> None:
     rows, fit, load = results["sizes"], results["fits"], results["load"]
+    wall, cpu = fit["wall"], fit["cpu"]
     largest = rows[-1]
     verdicts = {f["floor"]: f["met"] for f in results["floors"]}
     memory_met, log_met = verdicts.values()
@@ -354,12 +385,14 @@ each tiled cloud written once to a PLY, then measured in a fresh process of its 
 (bench_render_seal's camera, on copy 0) and one overview (the same direction, the whole grid in the frame), after
 a warm-up at a quarter of the resolution. The table's fixed-view time is the median of {results['plan']['rounds']}
 rounds in which one process rendered every N in turn (interleaved, so that drift in the machine's speed slows every
-N alike); each N's own process also rendered it once (`fixed_view_own_process_seconds` in the JSON). "B/G beyond arrays" is the peak resident set after the build
-and the renders (VmHWM, reset once the loaded cloud's arrays are in memory and the loader's temporaries are freed)
-less the resident set at that moment, per Gaussian; "B/G resident after" the same with the resident set (VmRSS)
-after the renders in place of the peak (what stays, the build's temporaries freed); "B/G engine" is `Scene.memory_bytes` per Gaussian (the
-engine's Gaussians and SH, without Embree's BVH). The file's arrays are
-{largest['array_bytes_per_gaussian']:.0f} bytes per Gaussian (SH degree 0).
+N alike); each N's own process also rendered it once (`fixed_view_own_process_seconds` in the JSON). "CPU ns/ray"
+is the process's CPU time over the render (both threads), less inflated than wall time by other work.
+"B/G beyond arrays" is the peak resident set after the build and the renders (VmHWM, reset once the loaded cloud's
+arrays are in memory and the loader's temporaries are freed) less the resident set at that moment, per Gaussian;
+"B/G resident after" the same with the resident set (VmRSS) after the renders in place of the peak (what stays,
+the build's temporaries freed); "B/G engine" is `Scene.memory_bytes` per Gaussian (the engine's Gaussians and SH,
+without Embree's BVH). The file's arrays are {largest['array_bytes_per_gaussian']:.0f} bytes per Gaussian (SH
+degree 0).
 
 **Why the fixed view.** It sees copy 0 alone: the other copies lie outside its frustum, so every N composites the
 same Gaussians in every pixel (the runs' composited counts, {rows[0]['fixed_view_composited']:,} in all at the
@@ -372,11 +405,14 @@ how the traversal culls what lies behind a full k-buffer rather than the depth o
 
 {text_tables['sizes']}
 
-Fixed view, time per ray against N: fit {fit['log_fit_ns']['a']:.1f} + {fit['log_fit_ns']['b_per_ln_n']:.2f} ln N
-ns; power law N^{fit['power_law_exponent']:.3f}; from the smallest N to the largest the time per ray grew
-{fit['growth']:.3f}x, where c ln N alone gives {fit['pure_log_growth']:.3f}x. Memory beyond the arrays grows by
-{fit['marginal_bytes_per_gaussian']:.0f} bytes per added Gaussian (the slope of peak less arrays over N: the fixed
-costs, such as the image, left out).
+Fixed view, time per ray against N: wall time fit {wall['a']:.1f} + {wall['b_per_ln_n']:.2f} ln N ns, power law
+N^{wall['power_law_exponent']:.3f}, grown {wall['growth']:.3f}x from the smallest N to the largest; the render's CPU
+time (both threads; less inflated by the machine's other work) fit {cpu['a']:.1f} + {cpu['b_per_ln_n']:.2f} ln N ns,
+N^{cpu['power_law_exponent']:.3f}, grown {cpu['growth']:.3f}x. The fastest round of each N (the least disturbed)
+grew {wall['growth_of_fastest']:.3f}x in wall time and {cpu['growth_of_fastest']:.3f}x in CPU time. c ln N alone
+gives {fit['pure_log_growth']:.3f}x.
+Memory beyond the arrays grows by {fit['marginal_bytes_per_gaussian']:.0f} bytes per added Gaussian (the slope of
+peak less arrays over N: the fixed costs, such as the image, left out).
 
 ## Floors
 
@@ -387,7 +423,10 @@ bytes per Gaussian at the peak for {largest['gaussians']:,} Gaussians
 ({largest['resident_bytes_per_gaussian_beyond_arrays']:.0f} still resident after the renders), of which the
 engine's own store is {largest['engine_bytes_per_gaussian']:.0f} and the rest Embree's BVH, its build's
 temporaries and the image. Log N growth,
-**{'met' if log_met else 'not met'}** in this run (noise on a shared machine is of the order of the differences).
+**{'met' if log_met else 'not met'}** in this run on the median wall time ({wall['growth']:.3f}x against
+{fit['pure_log_growth']:.3f}x; CPU time {cpu['growth']:.3f}x; fastest rounds {wall['growth_of_fastest']:.3f}x and
+{cpu['growth_of_fastest']:.3f}x); the rounds' spread (the chart's bars) is of the order
+of the differences between sizes on this shared machine.
 """)
 
 
