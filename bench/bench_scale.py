@@ -232,6 +232,12 @@ def time_fit(n: np.ndarray, t: np.ndarray, fastest: np.ndarray) -> dict:
             "growth": t[-1] / t[0], "growth_of_fastest": fastest[-1] / fastest[0]}
 
 
+def log_formula(fit: dict, digits: int) -> str:
+    """'a + b ln N' of a time_fit, with b's sign in place of the plus."""
+    b = fit["b_per_ln_n"]
+    return f"{fit['a']:.{digits}f} {'+' if b >= 0 else '-'} {abs(b):.{digits}f} ln N"
+
+
 def fits(rows: list[dict]) -> dict:
     """The fixed view's wall and CPU time per ray against N, the growth c ln N alone would give
     (ln N_max / ln N_min), and the memory beyond the arrays per added Gaussian (the slope over N)."""
@@ -319,7 +325,7 @@ def draw_chart(path: Path, results: dict) -> None:
         a, b = fit[key]["a"], fit[key]["b_per_ln_n"]
         ax.errorbar(n, values, yerr=spread if key == "wall" else None, fmt="o-", color=color, capsize=3,
                     label=label)
-        ax.plot(dense, a + b * np.log(dense), "--", color=color, lw=1, label=f"fit {a:.0f} + {b:.1f} ln N ns")
+        ax.plot(dense, a + b * np.log(dense), "--", color=color, lw=1, label=f"fit {log_formula(fit[key], 0)} ns")
         ax.plot(dense, values[0] * np.log(dense) / np.log(n[0]), ":", color=color, lw=1,
                 label="c ln N through the first point (the floor)")
     ax.set_xscale("log")
@@ -405,9 +411,9 @@ how the traversal culls what lies behind a full k-buffer rather than the depth o
 
 {text_tables['sizes']}
 
-Fixed view, time per ray against N: wall time fit {wall['a']:.1f} + {wall['b_per_ln_n']:.2f} ln N ns, power law
+Fixed view, time per ray against N: wall time fit {log_formula(wall, 1)} ns, power law
 N^{wall['power_law_exponent']:.3f}, grown {wall['growth']:.3f}x from the smallest N to the largest; the render's CPU
-time (both threads; less inflated by the machine's other work) fit {cpu['a']:.1f} + {cpu['b_per_ln_n']:.2f} ln N ns,
+time (both threads; less inflated by the machine's other work) fit {log_formula(cpu, 1)} ns,
 N^{cpu['power_law_exponent']:.3f}, grown {cpu['growth']:.3f}x. The fastest round of each N (the least disturbed)
 grew {wall['growth_of_fastest']:.3f}x in wall time and {cpu['growth_of_fastest']:.3f}x in CPU time. c ln N alone
 gives {fit['pure_log_growth']:.3f}x.
