@@ -71,6 +71,20 @@ class LayoutRecorder:
         return SimpleNamespace()  # the operator's properties, which a panel may set
 
 
+def add_camera(bpy, scene, location=(0.0, -3.2, 0.7), target=(0.0, 0.0, 0.1), size=None):
+    """A Blender camera at `location` looking at `target` (its up toward +Z), made the scene's camera; `size`,
+    if given, is the render's (width, height)."""
+    from mathutils import Vector
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    camera.location = location
+    camera.rotation_euler = (Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    if size is not None:
+        scene.render.resolution_x, scene.render.resolution_y = size
+    return camera
+
+
 def framing_camera(bpy, scene, points, width: int, height: int, view_direction=(0.3, 1.0, -0.4), up=(0, 0, 1)):
     """A Blender camera that sees `points` (world space) as splatray.Camera.framing frames them, and that
     splatray.Camera (the reference renders' camera; clip range Blender's default)."""

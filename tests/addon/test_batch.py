@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from addon_helpers import PROJECT, SPLATS, engine_render, read_exr_layers
+from addon_helpers import PROJECT, SPLATS, add_camera, engine_render, read_exr_layers
 
 LAUNCHER = PROJECT / "native" / "splatray" / "blender.py"
 
@@ -29,19 +29,13 @@ def test_parse_frames(addon):
 
 def test_batch_render_of_a_blend_file(bpy_scene, addon, tmp_path):
     import bpy
-    from mathutils import Vector
     assert bpy.ops.splatray.import_splats(filepath=str(SPLATS / "donut.ply")) == {"FINISHED"}
     obj = bpy.context.active_object
     obj.scale = (4, 4, 4)
     obj.keyframe_insert("location", frame=1)
     obj.location.x = 0.3
     obj.keyframe_insert("location", frame=2)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    bpy_scene.collection.objects.link(camera)
-    bpy_scene.camera = camera
-    camera.location = (0, -3, 0.5)
-    camera.rotation_euler = (Vector((0, 0, 0)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    bpy_scene.render.resolution_x, bpy_scene.render.resolution_y = 32, 24
+    add_camera(bpy, bpy_scene, location=(0, -3, 0.5), target=(0, 0, 0), size=(32, 24))
     bpy_scene.render.engine = "CYCLES"  # the launcher switches it to SPLATRAY
     blend = tmp_path / "scene.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))

@@ -11,7 +11,7 @@ import pytest
 
 from splatray.denoise import DenoiseSettings, denoise
 
-from addon_helpers import engine_render, psnr, render_layers, synced
+from addon_helpers import add_camera, engine_render, psnr, render_layers, synced
 
 WIDTH, HEIGHT = 64, 48
 CONVERGED_SPP = 256
@@ -20,19 +20,13 @@ CONVERGED_SPP = 256
 def lit_box_scene(bpy, scene) -> None:
     """A box on a floor under an area light, seen from above: the floor and the box, four fifths of the frame, are
     path-traced (noisy at 4 samples)."""
-    from mathutils import Vector
     bpy.ops.mesh.primitive_plane_add(size=4.0)
     bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.0, 0.0, 0.3))
     light = bpy.data.objects.new("lamp", bpy.data.lights.new("lamp", "AREA"))
     light.data.energy, light.data.size = 60.0, 1.0
     light.location = (0.8, 0.0, 2.0)  # facing down (its local -Z)
     scene.collection.objects.link(light)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    scene.camera = camera
-    camera.location = (0.0, -3.5, 2.5)
-    camera.rotation_euler = (Vector((0.0, 0.0, 0.2)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    scene.render.resolution_x, scene.render.resolution_y = WIDTH, HEIGHT
+    add_camera(bpy, scene, location=(0.0, -3.5, 2.5), target=(0.0, 0.0, 0.2), size=(WIDTH, HEIGHT))
     scene.splatray.samples = 4
     bpy.context.view_layer.update()
 

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from addon_helpers import PROJECT, SPLATS, psnr, read_exr_layers
+from addon_helpers import PROJECT, SPLATS, add_camera, psnr, read_exr_layers
 from test_batch import launcher_command
 
 pytest.importorskip("distributed", reason="the cluster tests need Dask distributed (requirements.txt)")
@@ -76,7 +76,6 @@ def splats_only(addon, tmp_path_factory):
     """The donut splat alone (kbuffer, 1 sample: deterministic) at 48 x 40; at frame 3 it is moved beyond what
     the ray tracer accepts, so that frame fails every time."""
     import bpy
-    from mathutils import Vector
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = "SPLATRAY"
@@ -88,12 +87,7 @@ def splats_only(addon, tmp_path_factory):
     for frame, x in ((1, 0.0), (2, 0.2), (3, 1e19), (4, 0.4)):
         obj.location.x = x
         obj.keyframe_insert("location", frame=frame)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    scene.camera = camera
-    camera.location = (0, -3, 0.5)
-    camera.rotation_euler = (Vector((0, 0, 0)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    scene.render.resolution_x, scene.render.resolution_y = 48, 40
+    add_camera(bpy, scene, location=(0, -3, 0.5), target=(0, 0, 0), size=(48, 40))
     scene.render.resolution_percentage = 100
     blend = tmp_path_factory.mktemp("splats") / "donut.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))

@@ -10,6 +10,7 @@ import pytest
 import splatray as sr
 Scene = sr.Scene
 
+import addon_helpers
 from addon_helpers import SPLATS, LayoutRecorder, psnr, read_exr_layers
 
 WIDTH, HEIGHT = 64, 48
@@ -21,15 +22,8 @@ def add_cloud(bpy, name="seal.splat"):
     return bpy.context.active_object
 
 
-def add_camera(bpy, scene, location=(0.0, -3.2, 0.7), target=(0.0, 0.0, 0.1)):
-    from mathutils import Vector
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    scene.camera = camera
-    camera.location = location
-    camera.rotation_euler = (Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
-    scene.render.resolution_x, scene.render.resolution_y = WIDTH, HEIGHT
-    return camera
+def add_camera(bpy, scene, **placement):
+    return addon_helpers.add_camera(bpy, scene, size=(WIDTH, HEIGHT), **placement)
 
 
 def render(bpy, scene, path, **layers):

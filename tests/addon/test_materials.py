@@ -10,7 +10,7 @@ import pytest
 
 import splatray as sr
 
-from addon_helpers import psnr, read_exr_layers
+from addon_helpers import add_camera, psnr, read_exr_layers
 
 WIDTH, HEIGHT = 48, 32
 
@@ -115,7 +115,6 @@ def quad(bpy, scene, name, x0, material):
 
 def test_a_scene_of_approximated_materials_renders_with_one_warning_each(bpy_scene, addon, tmp_path):
     import bpy
-    from mathutils import Vector
     emission, _ = new_material(bpy, "emission", "ShaderNodeEmission", Color=(1.0, 0.6, 0.2, 1), Strength=1.5)
     glass, _ = new_material(bpy, "glass", "ShaderNodeBsdfGlass", IOR=1.45)
     mixed = mix_material(bpy, "mixed", 0.5,
@@ -127,12 +126,7 @@ def test_a_scene_of_approximated_materials_renders_with_one_warning_each(bpy_sce
     light.data.energy = 3.0
     bpy_scene.collection.objects.link(light)
     light.rotation_euler = (math.radians(-60), 0, 0)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    bpy_scene.collection.objects.link(camera)
-    bpy_scene.camera = camera
-    camera.location = (0.0, -4.0, 0.0)
-    camera.rotation_euler = (Vector((0, 0, 0)) - camera.location).to_track_quat("-Z", "Y").to_euler()
-    bpy_scene.render.resolution_x, bpy_scene.render.resolution_y = WIDTH, HEIGHT
+    camera = add_camera(bpy, bpy_scene, location=(0.0, -4.0, 0.0), target=(0, 0, 0), size=(WIDTH, HEIGHT))
     bpy_scene.splatray.samples = 4
     bpy.context.view_layer.update()
 
