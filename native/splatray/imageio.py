@@ -6,9 +6,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
 from .io.files import atomic_path
+
+# OpenImageIO is imported where an image is read or written: Blender 4.2 has no OpenImageIO, and the modules that
+# import this one for its transfer curves (splatray.scene) must load there.
 
 LINEAR_FORMATS = (".exr",)
 DISPLAY_FORMATS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -34,6 +36,8 @@ def write_image(path, rgba: np.ndarray, depth: np.ndarray | None = None) -> None
 
     EXR keeps scene-referred values; the display formats get the sRGB transfer curve, 8 bits.
     """
+    import OpenImageIO as oiio
+
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in LINEAR_FORMATS + DISPLAY_FORMATS:
@@ -64,6 +68,8 @@ def write_image(path, rgba: np.ndarray, depth: np.ndarray | None = None) -> None
 
 def read_image(path) -> np.ndarray:
     """The pixels of an image file as float32 (H,W,C), as stored (no colour conversion)."""
+    import OpenImageIO as oiio
+
     image = oiio.ImageInput.open(os.fspath(path))
     if image is None:
         raise ValueError(f"{os.fspath(path)}: cannot read image: {oiio.geterror()}")
