@@ -1,7 +1,7 @@
 """Rendering across worker processes with Dask (python -m splatray.blender render --cluster): throughput, the
 per-task overhead, --split of one frame, and a projection to 10 and 100 machines.
 
-    .venv/bin/python bench/bench_distributed.py                 # 16 demo frames, ~5 s each (25 %, 16 samples)
+    .venv/bin/python bench/bench_distributed.py                 # 16 demo frames, ~5 s each (25 %, 48 samples)
     .venv/bin/python bench/bench_distributed.py --frames 8 --samples 8   # a reduced run
     .venv/bin/python bench/bench_distributed.py --quick         # 4 frames at 12 %, into out/bench_quick/
 
@@ -40,7 +40,8 @@ def arguments():
     parser = common.bench_parser(__doc__, "4 frames at 12 %, 4 samples, into out/bench_quick/")
     parser.add_argument("--frames", type=int, default=16, help="frames of the throughput runs")
     parser.add_argument("--percentage", type=int, default=25, help="the demo's resolution percentage (800x450)")
-    parser.add_argument("--samples", type=int, default=16, help="samples per pixel")
+    parser.add_argument("--samples", type=int, default=48, help="samples per pixel (48: about 5 s a frame on one "
+                                                                  "thread here)")
     parser.add_argument("--report-only", action="store_true",
                         help="rewrite the .md and .png from the JSON of the last run (nothing measured)")
     args = parser.parse_args()
@@ -272,15 +273,17 @@ def report(results: dict, out: Path) -> None:
           projection_["parallel_seconds"], projection_["alone_seconds"])
     scene = results["scene"]
     single = results["single_process"]
+    cores = results["machine"]["cores_available"]
+    busy = results["load_before"]["load_average_1min"] > cores / 2  # (the load after is mostly the bench's own)
     lines = [
         "# Rendering across worker processes (Dask)",
         "",
         f"`{results['command']}` on {results['machine']['cpu']} ({results['machine']['cores_available']} cores), "
         f"{results['machine']['date']}; load average {results['load_before']['load_average_1min']:.1f} before and "
-        f"{results['load_after']['load_average_1min']:.1f} after (the machine was shared with four other "
-        "sessions: seconds are inflated, and the run was reduced to keep it short: "
+        f"{results['load_after']['load_average_1min']:.1f} after"
+        f"{' (the machine was shared: seconds are inflated)' if busy else ''}; "
         f"{scene['frames']} frames of the demo scene at {scene['size'][0]}x{scene['size'][1]}, "
-        f"{scene['samples']} samples, where the issue asked for 16 frames of about 5 s).",
+        f"{scene['samples']} samples (the issue asks for 16 frames of about 5 s each).",
         "",
         f"One frame in one process: {single['one_thread_seconds']:.2f} s on 1 thread, "
         f"{single['two_threads_seconds']:.2f} s on 2 threads.",
