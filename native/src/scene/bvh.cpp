@@ -350,9 +350,9 @@ struct Bvh::Impl {
                                                               std::to_string(int(error)) + " in " + what);
     }
 
-    uint32_t add_prototype(RTCGeometry geometry) {
+    uint32_t add_prototype(RTCGeometry geometry, RTCBuildQuality quality) {
         RTCScene scene = rtcNewScene(device);
-        rtcSetSceneBuildQuality(scene, prototype_quality);
+        rtcSetSceneBuildQuality(scene, quality);
         // Watertight triangle tests: without it rays slip through shared edges.
         rtcSetSceneFlags(scene, RTC_SCENE_FLAG_ROBUST);
         rtcAttachGeometry(scene, geometry);
@@ -386,7 +386,10 @@ uint32_t Bvh::add_cloud_prototype(const GaussianSet& set, float alpha_min, float
     rtcSetGeometryIntersectFunction(geometry, cloud_intersect);
     rtcSetGeometryOccludedFunction(geometry, cloud_occluded);
     rtcCommitGeometry(geometry);
-    return impl_->add_prototype(geometry);
+    // A cloud of millions gets Embree's quick (Morton) build whatever was asked: 45 bytes per Gaussian less (184
+    // against 139 resident at 1M), a faster build, renders within about 5% (docs/bench_scale.md).
+    return impl_->add_prototype(geometry,
+                                set.size() >= kQuickBuildGaussians ? RTC_BUILD_QUALITY_LOW : impl_->prototype_quality);
 }
 
 uint32_t Bvh::add_mesh_prototype(const float* vertices, size_t vertex_count, const uint32_t* triangles,
@@ -400,7 +403,7 @@ uint32_t Bvh::add_mesh_prototype(const float* vertices, size_t vertex_count, con
     std::copy(vertices, vertices + 3 * vertex_count, v);
     std::copy(triangles, triangles + 3 * triangle_count, i);
     rtcCommitGeometry(geometry);
-    return impl_->add_prototype(geometry);
+    return impl_->add_prototype(geometry, impl_->prototype_quality);
 }
 
 namespace {

@@ -105,6 +105,9 @@ private:
     const std::atomic<bool>* previous_;
 };
 
+// Clouds of at least this many Gaussians are built by Embree's quick build (see add_cloud_prototype).
+constexpr size_t kQuickBuildGaussians = 2'000'000;
+
 class Bvh {
 public:
     // quick_build: Embree's fast build (a Morton-code BVH) in place of its best, for a BVH traced only briefly
@@ -114,7 +117,8 @@ public:
     Bvh(const Bvh&) = delete;
     Bvh& operator=(const Bvh&) = delete;
 
-    // Prototypes are built once and instanced any number of times.
+    // Prototypes are built once and instanced any number of times. Clouds of kQuickBuildGaussians or more get
+    // the quick build, for its memory.
     uint32_t add_cloud_prototype(const GaussianSet& set, float alpha_min, float bound_scale);
     uint32_t add_mesh_prototype(const float* vertices, size_t vertex_count, const uint32_t* triangles,
                                 size_t triangle_count);
