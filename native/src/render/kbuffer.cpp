@@ -86,7 +86,7 @@ class KBuffer final : public HitCollector {
 public:
     KBuffer(int k, float transmittance_min) : k_(size_t(std::max(k, 1))), transmittance_min_(transmittance_min) {
         // The storage of an earlier ray of this thread: reserving 2k hits afresh for each ray cost a malloc and a
-        // free per ray (6% of a 1080p render of the guitar, whose rays composite two or three Gaussians).
+        // free per ray, which showed most where rays composite few Gaussians (the guitar's two or three).
         std::vector<std::vector<GaussianHit>>& pool = storage_pool();
         if (!pool.empty()) {
             hits_ = std::move(pool.back());
@@ -203,7 +203,6 @@ private:
     GaussianHit bound_{};  // the k-th nearest hit held, once bounded
     std::vector<GaussianHit> hits_;  // all in front of the bound; the first sorted_ in order
     size_t sorted_ = 0;
-
 };
 
 // The forward render's sink: the compositor itself.

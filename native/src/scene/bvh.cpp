@@ -386,8 +386,9 @@ uint32_t Bvh::add_cloud_prototype(const GaussianSet& set, float alpha_min, float
     rtcSetGeometryIntersectFunction(geometry, cloud_intersect);
     rtcSetGeometryOccludedFunction(geometry, cloud_occluded);
     rtcCommitGeometry(geometry);
-    // A cloud of millions gets Embree's quick (Morton) build whatever was asked: 45 bytes per Gaussian less (184
-    // against 139 resident at 1M), a faster build, renders within about 5% (docs/bench_scale.md).
+    // A cloud of millions gets Embree's quick (Morton) build whatever was asked, for its memory: in
+    // docs/bench_scale.md 123-129 bytes per Gaussian resident at 3M-6M against 175 at 1M (best build), a BVH
+    // built three times as fast, the time per ray still within log N.
     return impl_->add_prototype(geometry,
                                 set.size() >= kQuickBuildGaussians ? RTC_BUILD_QUALITY_LOW : impl_->prototype_quality);
 }
